@@ -1,0 +1,3 @@
+"""sslbench: benchmark semi-supervised learning for online robotic grasp learning."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,62 @@
+"""Typed, validated configuration shared by every stage.
+
+All config models forbid unknown keys; :func:`validate` turns pydantic's error into one line
+that names the bad key and, for a misspelling, the nearest valid key.
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from sslbench.errors import UserError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class StrictModel(BaseModel):
+    """Base for every config: unknown keys are errors, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The valid field names of the (nested) model that ``loc`` points into."""
+    current: Any = model
+    for part in loc[:-1]:
+        if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+            ann = current.model_fields[part].annotation
+            args = getattr(ann, "__args__", ()) or (ann,)
+            nxt = next((a for a in args if isinstance(a, type) and issubclass(a, BaseModel)), None)
+            current = nxt
+        else:
+            current = None
+        if current is None:
+            return []
+    if isinstance(current, type) and issubclass(current, BaseModel):
+        return list(current.model_fields)
+    return []
+
+
+def describe_error(model: type[BaseModel], exc: ValidationError, where: str = "config") -> str:
+    """One line naming the first problem of a pydantic validation error."""
+    err = exc.errors()[0]
+    loc = tuple(err.get("loc", ()))
+    key = ".".join(str(p) for p in loc) or "(root)"
+    if err.get("type") == "extra_forbidden":
+        valid = _fields_at(model, loc)
+        near = difflib.get_close_matches(str(loc[-1]), valid, n=1, cutoff=0.5)
+        hint = f"; did you mean {'.'.join([*map(str, loc[:-1]), near[0]])!r}?" if near else (
+            f"; valid keys: {', '.join(valid)}" if valid else "")
+        return f"{where}: unknown key {key!r}{hint}"
+    return f"{where}: {key}: {err.get('msg', 'invalid value')}"
+
+
+def validate(model: type[M], data: Any, where: str = "config") -> M:
+    """Validate ``data`` against ``model``; raise :class:`UserError` with one clear line on failure."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise UserError(describe_error(model, exc, where)) from None

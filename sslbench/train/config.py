@@ -1,0 +1,82 @@
+"""The resolved configuration of one training run (``sslbench train``, the runner, online learning)."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from sslbench.config import StrictModel
+
+
+class NetworkConfig(StrictModel):
+    """Fully-convolutional ConvSAC network (paper, Problem Formulation)."""
+
+    widths: list[int] = Field(default_factory=lambda: [32, 64, 128], description="U-Net encoder widths per level")
+    embed_dim: int = Field(64, description="pixel embedding channels")
+    head_hidden: int = Field(64, description="hidden channels of the 1x1 actor and critic heads")
+    euler_low: list[float] = Field(default_factory=lambda: [-math.pi / 4, -math.pi / 4, -math.pi])
+    euler_high: list[float] = Field(default_factory=lambda: [math.pi / 4, math.pi / 4, math.pi])
+
+
+class OptimConfig(StrictModel):
+    """Paper, Technical Details: Adam (0.9, 0.999), weight decay 1e-4, lr 1e-4, batch 4, EMA 0.99."""
+
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 1e-4
+    batch_size: int = 4
+    ema_momentum: float = 0.99
+    alpha: float | Literal["auto"] = Field(0.01, description="entropy coefficient, or 'auto' to tune it")
+    target_entropy: float | None = Field(None, description="for alpha='auto'; default -3 (action dims)")
+
+
+class AugmentConfig(StrictModel):
+    """Paper, Weak-Strong Augmentation Pipelines."""
+
+    weak_rotation_deg: float = 10.0
+    weak_shift_px: float = 10.0
+    strong_rotation_deg: float = 180.0
+    strong_shift_px: float = 30.0
+    height_noise_m: float = 0.005
+    normal_dropout: float = 0.1
+    labeled_view: Literal["weak", "none"] = Field("weak", description="view the labeled loss sees")
+
+
+class SSLConfig(StrictModel):
+    """SSL-ConvSAC options (paper, Methodology). ``variant='on'`` is the baseline without SSL."""
+
+    variant: Literal["on", "fixmatch", "flexmatch", "freematch"] = "on"
+    tau: float = Field(0.95, gt=0.0, le=1.0)
+    tau_lb: float | None = Field(None, ge=0.0, le=1.0, description="lower bound on adaptive thresholds")
+    soft: bool = False
+    contextual: bool = False
+    topk: int | None = Field(None, ge=1, description="keep the k most confident pseudo-labels per image; None = full")
+    freematch_momentum: float = 0.95
+    pseudo_label_net: Literal["train", "ema"] = "train"
+    unlabeled_weight: float = 1.0
+
+
+class TrainConfig(StrictModel):
+    """Everything one run needs; written fully resolved to ``RUN_DIR/config.json``."""
+
+    data: str = Field(..., description="dataset store path")
+    train_split: str = "train"
+    eval_split: str = "eval"
+    train_size: int | None = Field(None, ge=1, description="use the first N attempts of the train split")
+    epochs: int = Field(10, ge=1)
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = Field(None, ge=1, description="torch intra-op threads; None leaves torch's default")
+    init: str | None = Field(None, description="checkpoint to start from (e.g. from pretrain)")
+    network: NetworkConfig = Field(default_factory=NetworkConfig)
+    optim: OptimConfig = Field(default_factory=OptimConfig)
+    augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    ssl: SSLConfig = Field(default_factory=SSLConfig)
+
+    @model_validator(mode="after")
+    def _check(self) -> "TrainConfig":
+        if len(self.network.euler_low) != 3 or len(self.network.euler_high) != 3:
+            raise ValueError("network.euler_low and network.euler_high need 3 values each")
+        return self
