@@ -115,13 +115,15 @@ class FlexMatchThreshold:
         idx = sample_index.to(self.memory.device).long()
         old = self.memory[idx]  # (B, H, W) int8, read before any write
         confident = valid & (confidence(q) >= self.tau)
-        new = torch.where(confident, pseudo_labels(q).to(torch.int8), old)
-        # A sample drawn twice in one batch: its last occurrence wins and is counted once.
+        # Rows are applied in batch order, as one step per row would: at each pixel the last row of
+        # the same sample that was confident there wins. All rows of a sample get the same result.
         order = torch.arange(idx.shape[0], device=idx.device)
-        same = idx[:, None] == idx[None, :]
-        last = torch.where(same, order[None, :], -1).amax(dim=1)  # (B,) last row with that sample
-        new = new[last]
-        once = (last == order).to(torch.int64)  # rows that stand for their sample
+        same = idx[:, None] == idx[None, :]  # (B, B)
+        confident_row = torch.where(confident, order[:, None, None], -1)  # (B, H, W)
+        winner = torch.where(same[:, :, None, None], confident_row[None], -1).amax(dim=1)  # (B, H, W)
+        labels = pseudo_labels(q).to(torch.int8).gather(0, winner.clamp_min(0))
+        new = torch.where(winner >= 0, labels, old)
+        once = (torch.where(same, order[None, :], -1).amax(dim=1) == order).to(torch.int64)  # count once
         self.memory[idx] = new  # duplicate rows write identical values
         self.counts += _histogram(new, once) - _histogram(old, once)
 
