@@ -13,9 +13,13 @@ from sslbench.config import StrictModel
 class NetworkConfig(StrictModel):
     """Fully-convolutional ConvSAC network (paper, Problem Formulation)."""
 
-    widths: list[int] = Field(default_factory=lambda: [32, 64, 128], description="U-Net encoder widths per level")
+    widths: list[int] = Field(default_factory=lambda: [32, 64, 128], min_length=1,
+                              description="U-Net encoder widths per level")
     embed_dim: int = Field(64, description="pixel embedding channels")
     head_hidden: int = Field(64, description="hidden channels of the 1x1 actor and critic heads")
+    height_scale: float = Field(10.0, gt=0, description="input normalisation: height channel in metres times this")
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
     euler_low: list[float] = Field(default_factory=lambda: [-math.pi / 4, -math.pi / 4, -math.pi])
     euler_high: list[float] = Field(default_factory=lambda: [math.pi / 4, math.pi / 4, math.pi])
 
@@ -30,6 +34,8 @@ class OptimConfig(StrictModel):
     ema_momentum: float = 0.99
     alpha: float | Literal["auto"] = Field(0.01, description="entropy coefficient, or 'auto' to tune it")
     target_entropy: float | None = Field(None, description="for alpha='auto'; default -3 (action dims)")
+    alpha_init: float = Field(0.01, gt=0, description="initial alpha for alpha='auto'")
+    alpha_lr: float = Field(1e-4, gt=0, description="learning rate of log alpha for alpha='auto'")
 
 
 class AugmentConfig(StrictModel):

@@ -1,0 +1,149 @@
+"""ConvSAC: a fully-convolutional soft actor-critic over per-pixel grasp actions (paper, Problem Formulation).
+
+Pixel encoder (U-Net) -> per-pixel embedding ``emb`` (B, E, H, W).
+Actor: 1x1 convolutions -> per-pixel Gaussian (mean, log-std) over 3 pre-squash Euler angles; a tanh
+squashes a sample into ``[euler_low, euler_high]``; ``log pi`` carries the tanh change-of-variables term.
+Critic: the action map (scaled to [-1, 1]) concatenated with the embedding, 1x1 convolutions, sigmoid.
+Episodes are one grasp long: no target network, no bootstrapping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sslbench.train.config import NetworkConfig
+
+#: The state channels the network reads: rgb in [0, 1], normals, height in metres.
+IN_CHANNELS = 7
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    """Two 3x3 convolutions with GroupNorm and ReLU (batch-size independent, so eval == train)."""
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1),
+        nn.GroupNorm(math.gcd(8, cout), cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1),
+        nn.GroupNorm(math.gcd(8, cout), cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class PixelEncoder(nn.Module):
+    """U-Net: one block per width going down (max-pool 2), back up with skip connections, 1x1 to ``embed_dim``.
+
+    Any input size works: upsampled maps are resized to their skip connection's size.
+    """
+
+    def __init__(self, cfg: NetworkConfig):
+        super().__init__()
+        widths = list(cfg.widths)
+        self.height_scale = cfg.height_scale
+        self.down = nn.ModuleList()
+        cin = IN_CHANNELS
+        for w in widths:
+            self.down.append(_block(cin, w))
+            cin = w
+        self.up = nn.ModuleList()
+        for w_skip in reversed(widths[:-1]):
+            self.up.append(_block(cin + w_skip, w_skip))
+            cin = w_skip
+        self.out = nn.Conv2d(cin, cfg.embed_dim, 1)
+
+    def normalize(self, s: Tensor) -> Tensor:
+        """rgb centred to [-1, 1], normals as they are, height scaled (metres * height_scale)."""
+        rgb, normals, height = s[:, 0:3], s[:, 3:6], s[:, 6:7]
+        return torch.cat([rgb * 2.0 - 1.0, normals, height * self.height_scale], dim=1)
+
+    def forward(self, s: Tensor) -> Tensor:
+        x = self.normalize(s)
+        skips = []
+        for i, block in enumerate(self.down):
+            if i > 0:
+                x = F.max_pool2d(x, 2, ceil_mode=True)
+            x = block(x)
+            skips.append(x)
+        for block, skip in zip(self.up, reversed(skips[:-1])):
+            x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+            x = block(torch.cat([x, skip], dim=1))
+        return self.out(x)
+
+
+def _head(cin: int, hidden: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True),
+        nn.Conv2d(hidden, hidden, 1), nn.ReLU(inplace=True),
+        nn.Conv2d(hidden, cout, 1),
+    )
+
+
+class ConvSAC(nn.Module):
+    """Pixel encoder + Gaussian actor head + critic head; see the module docstring for the equations."""
+
+    def __init__(self, cfg: NetworkConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = PixelEncoder(cfg)
+        self.actor_head = _head(cfg.embed_dim, cfg.head_hidden, 6)
+        self.critic_head = _head(cfg.embed_dim + 3, cfg.head_hidden, 1)
+        low = torch.tensor(cfg.euler_low, dtype=torch.float32)
+        high = torch.tensor(cfg.euler_high, dtype=torch.float32)
+        self.register_buffer("action_mid", ((high + low) / 2).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("action_half", ((high - low) / 2).view(1, 3, 1, 1), persistent=False)
+
+    # parameter groups: the critic loss trains encoder + critic head, the actor loss the actor head
+    def critic_parameters(self) -> list[nn.Parameter]:
+        return [*self.encoder.parameters(), *self.critic_head.parameters()]
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        return list(self.actor_head.parameters())
+
+    def encode(self, s: Tensor) -> Tensor:
+        """State (B, 7, H, W) -> pixel embedding (B, E, H, W)."""
+        return self.encoder(s)
+
+    def actor(self, emb: Tensor) -> tuple[Tensor, Tensor]:
+        """Pre-squash Gaussian ``(mean, log_std)``, each (B, 3, H, W); log-std clamped."""
+        mean, log_std = self.actor_head(emb).chunk(2, dim=1)
+        return mean, log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+
+    def squash(self, u: Tensor) -> Tensor:
+        """Pre-squash value -> Euler angles in ``[euler_low, euler_high]``."""
+        return self.action_mid + self.action_half * torch.tanh(u)
+
+    def deterministic(self, emb: Tensor) -> Tensor:
+        """The deterministic action ``pi(s)``: the squashed mean (B, 3, H, W)."""
+        return self.squash(self.actor(emb)[0])
+
+    def sample(self, emb: Tensor, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterized sample ``a`` (B, 3, H, W) and ``log pi(a|s)`` (B, H, W), tanh-corrected."""
+        mean, log_std = self.actor(emb)
+        std = log_std.exp()
+        eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        u = mean + std * eps
+        gauss_logp = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        # |da/du| = half * (1 - tanh(u)^2); 2*(log 2 - u - softplus(-2u)) = log(1 - tanh(u)^2), stable
+        log_det = torch.log(self.action_half) + 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+        logp = (gauss_logp - log_det).sum(dim=1)
+        return self.squash(u), logp
+
+    def critic(self, emb: Tensor, a: Tensor) -> Tensor:
+        """Q map in (0, 1), (B, H, W), of action map ``a`` (B, 3, H, W)."""
+        a_n = (a - self.action_mid) / self.action_half
+        return torch.sigmoid(self.critic_head(torch.cat([emb, a_n], dim=1))).squeeze(1)
+
+    def forward(self, s: Tensor) -> tuple[Tensor, Tensor]:
+        """Deterministic policy output: ``(Q(s, pi(s)) (B, H, W), pi(s) (B, 3, H, W))``."""
+        emb = self.encode(s)
+        a = self.deterministic(emb)
+        return self.critic(emb, a), a
+
+
+def at_pixels(maps: Tensor, pixels: Tensor) -> Tensor:
+    """Pick per-sample pixels from maps (B, C, H, W) at ``pixels`` (B, 2) (row, col) -> (B, C, 1, 1)."""
+    b = torch.arange(maps.shape[0], device=maps.device)
+    return maps[b, :, pixels[:, 0], pixels[:, 1]][:, :, None, None]

@@ -1,0 +1,66 @@
+"""The losses of Eq. 1 and Eq. 2 on cases small enough to check by hand."""
+
+import math
+
+import torch
+
+from sslbench.train import losses
+
+L = math.log
+
+
+def test_labeled_critic_loss_by_hand():
+    q = torch.tensor([0.5, 0.9])
+    r = torch.tensor([1.0, 0.0])
+    expected = (-L(0.5) - L(0.1)) / 2  # BCE(0.5, 1) = -log 0.5, BCE(0.9, 0) = -log 0.1
+    assert math.isclose(float(losses.labeled_critic_loss(q, r)), expected, rel_tol=1e-6)
+    # a sample whose labeled pixel left the view drops out of the mean
+    assert math.isclose(float(losses.labeled_critic_loss(q, r, torch.tensor([1.0, 0.0]))), -L(0.5), rel_tol=1e-6)
+    assert float(losses.labeled_critic_loss(q, r, torch.zeros(2))) == 0.0
+
+
+def test_labeled_actor_loss_by_hand():
+    logp = torch.tensor([-1.0, 2.0])
+    q = torch.tensor([0.5, 0.2])
+    # (0.1 * -1 - 0.5 + 0.1 * 2 - 0.2) / 2 = -0.3
+    assert math.isclose(float(losses.labeled_actor_loss(0.1, logp, q)), -0.3, rel_tol=1e-6)
+
+
+def test_unlabeled_critic_loss_by_hand():
+    lam = torch.tensor([[[1.0, 0.0], [0.0, 0.5]], [[0.0, 0.0], [0.0, 0.0]]])
+    pseudo = torch.tensor([[[1, 0], [0, 0]], [[1, 1], [1, 1]]])
+    q = torch.tensor([[[0.5, 0.3], [0.2, 0.9]], [[0.1, 0.1], [0.1, 0.1]]])
+    # image 0: (1 * -log 0.5 + 0.5 * -log 0.1) / N_u, N_u = 2*2 - 1 = 3; image 1: 0; batch mean
+    expected = ((-L(0.5) - 0.5 * L(0.1)) / 3 + 0.0) / 2
+    assert math.isclose(float(losses.unlabeled_critic_loss(lam, pseudo, q)), expected, rel_tol=1e-6)
+
+
+def test_unlabeled_actor_loss_by_hand():
+    lam = torch.tensor([[[1.0, 0.5], [0.0, 1.0]]])
+    logp = torch.tensor([[[-2.0, 1.0], [5.0, 0.0]]])
+    q = torch.tensor([[[0.4, 0.6], [0.9, 0.2]]])
+    alpha = 0.5
+    # 1 * (0.5*-2 - 0.4) + 0.5 * (0.5*1 - 0.6) + 0 + 1 * (0 - 0.2) = -1.4 - 0.05 - 0.2 = -1.65; / 3
+    assert math.isclose(float(losses.unlabeled_actor_loss(lam, logp, q, alpha)), -1.65 / 3, rel_tol=1e-6)
+
+
+def test_unlabeled_losses_vanish_with_zero_weights_and_pass_gradient_pixelwise():
+    q = torch.full((1, 3, 3), 0.3, requires_grad=True)
+    lam = torch.zeros(1, 3, 3)
+    lam[0, 1, 2] = 1.0
+    loss = losses.unlabeled_critic_loss(lam, torch.ones(1, 3, 3), q)
+    loss.backward()
+    # d/dq [-(1/8) log q] = -1/(8 q) at the one weighted pixel, 0 elsewhere (no reduction before weighting)
+    expected = torch.zeros(1, 3, 3)
+    expected[0, 1, 2] = -1 / (8 * 0.3)
+    assert torch.allclose(q.grad, expected, atol=1e-6)
+    assert float(losses.unlabeled_actor_loss(torch.zeros(1, 3, 3), torch.ones(1, 3, 3), q, 1.0)) == 0.0
+
+
+def test_alpha_loss_gradient():
+    log_alpha = torch.tensor(0.0, requires_grad=True)
+    logp = torch.tensor([-1.0, -2.0], requires_grad=True)
+    losses.alpha_loss(log_alpha, logp, target_entropy=-3.0).backward()
+    # L = -log_alpha * mean(logp + target) -> dL/dlog_alpha = -mean(logp) - target = 1.5 + 3 = 4.5
+    assert math.isclose(float(log_alpha.grad), 4.5, rel_tol=1e-6)
+    assert logp.grad is None  # log pi is detached in the temperature loss
