@@ -1,0 +1,125 @@
+"""The training-side reader: a whole split as stacked tensors in memory, and a torch Dataset over it.
+
+States follow the network's layout ``(N, 7, H, W)`` float32: ``[r, g, b]`` in [0, 1], ``[nx, ny, nz]``,
+``[height_m]``. Attempts are read and decoded in blocks straight into the preallocated tensor.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from sslbench.dataset.store import DatasetStore
+from sslbench.errors import UserError
+
+BLOCK = 128  # attempts read and decoded at a time
+
+
+@dataclass
+class SplitTensors:
+    """One split in memory; negatives (M > 0) only for the eval split."""
+
+    states: "torch.Tensor"  # (N, 7, H, W) float32  # noqa: F821
+    pixels: "torch.Tensor"  # (N, 2) long (row, col)
+    actions: "torch.Tensor"  # (N, 3) float32 Euler
+    rewards: "torch.Tensor"  # (N,) float32
+    indices: "torch.Tensor"  # (N,) long, attempt index in the store
+    neg_image: "torch.Tensor"  # (M,) long, row into this split
+    neg_pixels: "torch.Tensor"  # (M, 2) long
+    neg_actions: "torch.Tensor"  # (M, 3) float32
+    gt_q: "torch.Tensor | None" = None  # (N, H, W) float32
+    gt_action: "torch.Tensor | None" = None  # (N, 3, H, W) float32
+
+    def __len__(self) -> int:
+        return int(self.states.shape[0])
+
+
+def fill_states(store: DatasetStore, indices: np.ndarray, out: np.ndarray) -> None:
+    """Decode attempts ``indices`` into ``out`` (N, 7, H, W) float32, block by block."""
+    st = store.meta.storage
+    for start in range(0, len(indices), BLOCK):
+        idx = indices[start:start + BLOCK]
+        view = out[start:start + len(idx)]
+        color = store.read_rows("color", idx)
+        np.multiply(color.transpose(0, 3, 1, 2), np.float32(1.0 / 255.0), out=view[:, 0:3])
+        normals = store.read_rows("normals", idx)
+        if st.normals == "int8":
+            n = normals.astype(np.float32)
+            n /= np.maximum(np.sqrt(np.einsum("...i,...i->...", n, n)), np.float32(1e-6))[..., None]
+            normals = n
+        view[:, 3:6] = normals.transpose(0, 3, 1, 2)
+        height = store.read_rows("height", idx)
+        if st.height == "uint16":
+            np.multiply(height, np.float32(st.height_step_m), out=view[:, 6])
+            view[:, 6] -= np.float32(st.height_offset_m)
+        else:
+            view[:, 6] = height
+
+
+def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | None = None) -> SplitTensors:
+    """Load split ``name`` (its first ``size`` attempts when given) into memory as tensors."""
+    import torch
+
+    store = path if isinstance(path, DatasetStore) else DatasetStore.open(path)
+    arrays = store.split_arrays(name)
+    indices = arrays["indices"]
+    if size is not None:
+        if size < 1 or size > len(indices):
+            raise UserError(f"split {name!r} of {store.path} has {len(indices)} attempts; cannot take the first {size}")
+        indices = indices[:size]
+    n = len(indices)
+    h, w = store.shape
+    states = torch.empty((n, 7, h, w), dtype=torch.float32)
+    fill_states(store, indices, states.numpy())
+    keep = arrays["neg_image"] < n
+    gt_q = gt_action = None
+    if store.has_gt:
+        gt_q = torch.from_numpy(np.ascontiguousarray(store.read_rows("gt_q", indices), dtype=np.float32))
+        gt_action = torch.from_numpy(np.ascontiguousarray(
+            store.read_rows("gt_action", indices).transpose(0, 3, 1, 2), dtype=np.float32))
+    pixel = store.column("pixel")
+    euler = store.column("euler")
+    reward = store.column("reward")
+    return SplitTensors(
+        states=states,
+        pixels=torch.from_numpy(pixel[indices].astype(np.int64)),
+        actions=torch.from_numpy(euler[indices].astype(np.float32)),
+        rewards=torch.from_numpy(reward[indices].astype(np.float32)),
+        indices=torch.from_numpy(indices.astype(np.int64)),
+        neg_image=torch.from_numpy(arrays["neg_image"][keep].astype(np.int64)),
+        neg_pixels=torch.from_numpy(arrays["neg_pixels"][keep].astype(np.int64)),
+        neg_actions=torch.from_numpy(arrays["neg_actions"][keep].astype(np.float32)),
+        gt_q=gt_q,
+        gt_action=gt_action,
+    )
+
+
+def _torch_dataset_base():
+    import torch.utils.data
+
+    return torch.utils.data.Dataset
+
+
+class SplitDataset(_torch_dataset_base()):
+    """A torch Dataset over :class:`SplitTensors`: item ``i`` is a dict of one attempt's tensors.
+
+    Keys: ``state`` (7, H, W), ``pixel`` (2,), ``action`` (3,), ``reward`` (), ``index`` ()
+    (+ ``gt_q`` (H, W) and ``gt_action`` (3, H, W) when the split has them).
+    """
+
+    def __init__(self, tensors: SplitTensors):
+        self.tensors = tensors
+
+    def __len__(self) -> int:
+        return len(self.tensors)
+
+    def __getitem__(self, i: int) -> dict:
+        t = self.tensors
+        item = {"state": t.states[i], "pixel": t.pixels[i], "action": t.actions[i], "reward": t.rewards[i],
+                "index": t.indices[i]}
+        if t.gt_q is not None:
+            item["gt_q"] = t.gt_q[i]
+            item["gt_action"] = t.gt_action[i]
+        return item
