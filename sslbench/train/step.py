@@ -1,0 +1,217 @@
+"""One training step of ConvSAC and SSL-ConvSAC, for every variant (paper Eq. 1, Eq. 2, joint losses).
+
+Read top to bottom:
+1. weak view w(s) (or the original state with ``augment.labeled_view = "none"``): labeled losses at the
+   logged pixel and action (Eq. 1);
+2. only for SSL variants: pseudo-labels Q_hat = [Q(w(s), pi(w(s))) > 0.5] without gradient, matched
+   weak -> original frame, thresholded by the PseudoLabeler (curriculum update + mask), matched
+   original -> strong view, weighted (validity, top-k, soft) to lambda; the unlabeled losses on the
+   strong view s_hat = Omega(s) (Eq. 2);
+3. joint losses L = L^l + w_u * L^u; the critic loss updates the encoder and critic head, the actor
+   loss the actor head (its Q term does not move the critic); optional alpha tuning; EMA update.
+
+No host-device syncs: every statistic is returned as a detached tensor.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from sslbench.model.convsac import ConvSAC, at_pixels
+from sslbench.train import losses
+from sslbench.train.config import TrainConfig
+
+
+@dataclass
+class Batch:
+    """A minibatch in the original (un-augmented) frame; ``index`` is each sample's row in the train split."""
+
+    states: Tensor  # (B, 7, H, W)
+    pixels: Tensor  # (B, 2) long (row, col)
+    actions: Tensor  # (B, 3)
+    rewards: Tensor  # (B,)
+    index: Tensor  # (B,) long
+
+
+@dataclass
+class Learner:
+    """Everything a training step updates: networks, optimizers, temperature, pseudo-labeler."""
+
+    cfg: TrainConfig
+    net: ConvSAC
+    ema: ConvSAC
+    critic_opt: torch.optim.Optimizer
+    actor_opt: torch.optim.Optimizer
+    log_alpha: Tensor
+    alpha_opt: torch.optim.Optimizer | None
+    labeler: Any | None = None  # sslbench.ssl.PseudoLabeler for SSL variants
+    target_entropy: float = field(default=-3.0)
+
+    @classmethod
+    def create(cls, cfg: TrainConfig, net: ConvSAC, image_shape: tuple[int, int], num_samples: int) -> "Learner":
+        device = next(net.parameters()).device
+        o = cfg.optim
+        adam = dict(lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+        critic_opt = torch.optim.Adam(net.critic_parameters(), **adam)
+        actor_opt = torch.optim.Adam(net.actor_parameters(), **adam)
+        auto = o.alpha == "auto"
+        init_alpha = o.alpha_init if auto else float(o.alpha)
+        log_alpha = torch.tensor(init_alpha, device=device).log().requires_grad_(auto)
+        alpha_opt = torch.optim.Adam([log_alpha], lr=o.alpha_lr, betas=tuple(o.betas)) if auto else None
+        ema = copy.deepcopy(net).requires_grad_(False).eval()
+        labeler = None
+        if cfg.ssl.variant != "on":
+            from sslbench.ssl import PseudoLabeler
+
+            labeler = PseudoLabeler(cfg.ssl, image_shape, num_samples, device)
+        target = o.target_entropy if o.target_entropy is not None else -3.0
+        return cls(cfg, net, ema, critic_opt, actor_opt, log_alpha, alpha_opt, labeler, target)
+
+    def state_dict(self) -> dict:
+        out = {
+            "model": self.net.state_dict(),
+            "ema": self.ema.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+        }
+        if self.alpha_opt is not None:
+            out["alpha_opt"] = self.alpha_opt.state_dict()
+        if self.labeler is not None:
+            out["labeler"] = self.labeler.state_dict()
+        return out
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.net.load_state_dict(sd["model"])
+        self.ema.load_state_dict(sd["ema"])
+        self.critic_opt.load_state_dict(sd["critic_opt"])
+        self.actor_opt.load_state_dict(sd["actor_opt"])
+        with torch.no_grad():
+            self.log_alpha.copy_(sd["log_alpha"])
+        if self.alpha_opt is not None:
+            self.alpha_opt.load_state_dict(sd["alpha_opt"])
+        if self.labeler is not None:
+            self.labeler.load_state_dict(sd["labeler"])
+
+
+def one_hot_pixels(pixels: Tensor, shape: tuple[int, int], inside: Tensor | None = None) -> Tensor:
+    """(B, H, W) bool map that is True at each sample's pixel (only where ``inside``)."""
+    b, (h, w) = pixels.shape[0], shape
+    rows = pixels[:, 0].clamp(0, h - 1)
+    cols = pixels[:, 1].clamp(0, w - 1)
+    flat = torch.zeros(b, h * w, dtype=torch.bool, device=pixels.device)
+    flat[torch.arange(b, device=pixels.device), rows * w + cols] = True if inside is None else inside
+    return flat.view(b, h, w)
+
+
+@torch.no_grad()
+def update_ema(ema: ConvSAC, net: ConvSAC, momentum: float) -> None:
+    """ema <- momentum * ema + (1 - momentum) * net, parameters and buffers."""
+    ema_p, net_p = list(ema.parameters()), list(net.parameters())
+    torch._foreach_lerp_(ema_p, net_p, 1.0 - momentum)
+    for be, bn in zip(ema.buffers(), net.buffers()):
+        be.copy_(bn)
+
+
+def labeled_losses(net: ConvSAC, emb: Tensor, pixels: Tensor, actions: Tensor, rewards: Tensor,
+                   weight: Tensor, alpha: Tensor, gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq. 1 at the labeled pixel. Returns (critic loss, actor loss, log pi of the actor's sample)."""
+    emb_px = at_pixels(emb, pixels)  # (B, E, 1, 1)
+    q = net.critic(emb_px, actions[:, :, None, None]).flatten()
+    critic = losses.labeled_critic_loss(q, rewards, weight)
+    emb_px_d = emb_px.detach()  # the actor loss trains the actor head only
+    a, logp = net.sample(emb_px_d, gen)
+    q_a = net.critic(emb_px_d, a).flatten()
+    actor = losses.labeled_actor_loss(alpha, logp.flatten(), q_a, weight)
+    return critic, actor, logp.flatten()
+
+
+def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str, Tensor]:
+    """One joint update; returns detached scalar tensors (no host sync)."""
+    from sslbench import augment
+    from sslbench.ssl import confidence, pseudo_labels
+
+    cfg, net = learner.cfg, learner.net
+    shape = tuple(batch.states.shape[-2:])
+    alpha = learner.log_alpha.exp().detach()
+    use_ssl = learner.labeler is not None
+    zero = batch.rewards.new_zeros(())
+
+    # 1. the weak view and the labeled losses (Eq. 1)
+    need_weak = use_ssl or cfg.augment.labeled_view == "weak"
+    weak = augment.weak(batch.states, batch.pixels, batch.actions, gen, cfg.augment) if need_weak else None
+    if cfg.augment.labeled_view == "weak":
+        lab_states, lab_pixels, lab_actions = weak.states, weak.pixels, weak.actions
+        lab_weight = weak.inside.to(batch.rewards.dtype)
+    else:
+        lab_states, lab_pixels, lab_actions = batch.states, batch.pixels, batch.actions
+        lab_weight = torch.ones_like(batch.rewards)
+    emb = net.encode(lab_states)
+    lab_pixels = torch.stack([lab_pixels[:, 0].clamp(0, shape[0] - 1), lab_pixels[:, 1].clamp(0, shape[1] - 1)], 1)
+    critic_l, actor_l, logp_l = labeled_losses(net, emb, lab_pixels, lab_actions, batch.rewards,
+                                               lab_weight, alpha, gen)
+    logps = [logp_l]
+
+    critic_u = actor_u = fraction = zero
+    if use_ssl:
+        # 2a. pseudo-labels from the weak view, without gradient
+        with torch.no_grad():
+            if cfg.ssl.pseudo_label_net == "train" and cfg.augment.labeled_view == "weak":
+                emb_w = emb.detach()
+                q_w = net.critic(emb_w, net.deterministic(emb_w))
+            else:
+                pl_net = net if cfg.ssl.pseudo_label_net == "train" else learner.ema
+                q_w = pl_net(weak.states)[0]
+            # 2b. weak -> original frame; select (curriculum update + threshold)
+            q_o, valid_o = augment.warp_map(q_w[:, None], weak.tf, None, "bilinear")
+            q_o = q_o[:, 0].clamp(0.0, 1.0)
+            candidates = valid_o & ~one_hot_pixels(batch.pixels, shape)
+            mask_o = learner.labeler.select(q_o, candidates, batch.index)
+            fraction = (mask_o & candidates).sum() / candidates.sum().clamp_min(1)
+        # 2c. original -> strong view; weights lambda
+        strong = augment.strong(batch.states, batch.pixels, batch.actions, gen, cfg.augment)
+        with torch.no_grad():
+            maps, valid_s = augment.warp_map(torch.stack([mask_o.to(q_o.dtype), q_o], 1), None, strong.tf, "nearest")
+            mask_s, q_hat_s = maps[:, 0] > 0.5, maps[:, 1]
+            labeled_s = one_hot_pixels(strong.pixels, shape, strong.inside)
+            lam = learner.labeler.weights(mask_s & valid_s, confidence(q_hat_s), valid_s & ~labeled_s)
+            target_s = pseudo_labels(q_hat_s)
+        # 2d. unlabeled losses on the strong view (Eq. 2)
+        emb_s = net.encode(strong.states)
+        with torch.no_grad():
+            a_det = net.deterministic(emb_s.detach())
+        q_s = net.critic(emb_s, a_det)
+        critic_u = losses.unlabeled_critic_loss(lam, target_s, q_s)
+        emb_s_d = emb_s.detach()
+        a_s, logp_s = net.sample(emb_s_d, gen)
+        actor_u = losses.unlabeled_actor_loss(lam, logp_s, net.critic(emb_s_d, a_s), alpha)
+        logps.append(logp_s.flatten())
+
+    # 3. joint losses and the updates
+    w_u = cfg.ssl.unlabeled_weight
+    critic_loss = critic_l + w_u * critic_u
+    actor_loss = actor_l + w_u * actor_u
+    learner.critic_opt.zero_grad(set_to_none=True)
+    learner.actor_opt.zero_grad(set_to_none=True)
+    actor_loss.backward(inputs=net.actor_parameters())
+    critic_loss.backward(inputs=net.critic_parameters())
+    learner.critic_opt.step()
+    learner.actor_opt.step()
+    if learner.alpha_opt is not None:
+        learner.alpha_opt.zero_grad(set_to_none=True)
+        losses.alpha_loss(learner.log_alpha, logp_l, learner.target_entropy).backward()
+        learner.alpha_opt.step()
+    update_ema(learner.ema, net, cfg.optim.ema_momentum)
+
+    finite = torch.isfinite(critic_loss) & torch.isfinite(actor_loss)
+    return {
+        "critic_loss": critic_l.detach(), "actor_loss": actor_l.detach(),
+        "critic_loss_u": critic_u.detach(), "actor_loss_u": actor_u.detach(),
+        "pseudo_label_fraction": fraction.detach().to(critic_l.dtype), "alpha": alpha,
+        "nonfinite": ~finite,
+    }

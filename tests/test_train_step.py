@@ -1,0 +1,138 @@
+"""One training step for ON and SSL variants on tiny random batches (16x16, a tiny network)."""
+
+import contextlib
+
+import pytest
+import torch
+
+from sslbench.model import ConvSAC
+from sslbench.train.config import TrainConfig
+from sslbench.train.step import Batch, Learner, one_hot_pixels, train_step
+
+NET = {"widths": [8, 16], "embed_dim": 8, "head_hidden": 8}
+
+
+def make(variant="on", seed=0, **ssl):
+    # shifts scaled to 16x16 images (the defaults are for 128x128)
+    cfg = TrainConfig(data="unused", network=NET, ssl={"variant": variant, **ssl},
+                      augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0})
+    torch.manual_seed(seed)
+    net = ConvSAC(cfg.network)
+    return cfg, Learner.create(cfg, net, (16, 16), num_samples=8)
+
+
+def batch(seed=0, b=4):
+    g = torch.Generator().manual_seed(seed)
+    states = torch.rand(b, 7, 16, 16, generator=g)
+    states[:, 3:6] = torch.nn.functional.normalize(states[:, 3:6] + torch.tensor([0, 0, 2.0]).view(1, 3, 1, 1), dim=1)
+    states[:, 6] *= 0.1
+    pixels = torch.randint(4, 12, (b, 2), generator=g)
+    actions = (torch.rand(b, 3, generator=g) - 0.5) * 0.5
+    rewards = torch.randint(0, 2, (b,), generator=g).float()
+    return Batch(states, pixels, actions, rewards, torch.arange(b))
+
+
+def params(net):
+    return [p.detach().clone() for p in net.parameters()]
+
+
+@contextlib.contextmanager
+def no_host_sync(monkeypatch):
+    """Make the usual host-sync conversions raise inside the block."""
+    def boom(*_a, **_k):
+        raise AssertionError("host-device sync inside the training step")
+    with monkeypatch.context() as m:
+        for name in ("tolist", "__float__", "__bool__", "__int__"):
+            m.setattr(torch.Tensor, name, boom)
+        yield
+
+
+def test_on_step_updates_both_heads_and_ema(monkeypatch):
+    cfg, learner = make("on")
+    before, ema_before = params(learner.net), params(learner.ema)
+    with no_host_sync(monkeypatch):
+        stats = train_step(learner, batch(), torch.Generator().manual_seed(0))
+    assert all(torch.isfinite(v).all() for v in stats.values() if v.dtype != torch.bool)
+    assert not bool(stats["nonfinite"])
+    assert float(stats["critic_loss_u"]) == 0.0 and float(stats["actor_loss_u"]) == 0.0
+    net = learner.net
+    changed = {n for (n, p), b in zip(net.named_parameters(), before) if not torch.equal(p, b)}
+    assert any(n.startswith("encoder") for n in changed)
+    assert any(n.startswith("critic_head") for n in changed)
+    assert any(n.startswith("actor_head") for n in changed)
+    # EMA moved by (1 - 0.99) of the step
+    for e, e0, p in zip(learner.ema.parameters(), ema_before, net.parameters()):
+        assert torch.allclose(e, 0.99 * e0 + 0.01 * p, atol=1e-7)
+
+
+def test_actor_loss_does_not_reach_the_critic():
+    """Two nets that differ only in the actor head get the same critic gradients (the actor's -Q term
+    would otherwise leak into them)."""
+    grads = []
+    for actor_seed in (1, 2):
+        cfg, learner = make("on")
+        torch.manual_seed(actor_seed)
+        for p in learner.net.actor_head.parameters():
+            p.data.normal_(0, 0.5)
+        train_step(learner, batch(), torch.Generator().manual_seed(0))
+        grads.append([p.grad.clone() for p in learner.net.critic_parameters()])
+    for g1, g2 in zip(*grads):
+        assert torch.equal(g1, g2)
+
+
+def test_step_is_deterministic():
+    out = []
+    for _ in range(2):
+        cfg, learner = make("fixmatch", tau=0.5)
+        gen = torch.Generator().manual_seed(7)
+        for i in range(2):
+            stats = train_step(learner, batch(i), gen)
+        out.append((params(learner.net), stats))
+    for a, b in zip(out[0][0], out[1][0]):
+        assert torch.equal(a, b)
+    assert all(torch.equal(out[0][1][k], out[1][1][k]) for k in out[0][1])
+
+
+@pytest.mark.parametrize("variant,extra", [("fixmatch", {}), ("flexmatch", {"contextual": True, "tau_lb": 0.5}),
+                                           ("freematch", {"soft": True, "topk": 5})])
+def test_ssl_step_adds_unlabeled_losses(variant, extra, monkeypatch):
+    cfg, learner = make(variant, tau=0.5, **extra)
+    with no_host_sync(monkeypatch):
+        stats = train_step(learner, batch(), torch.Generator().manual_seed(0))
+    # tau = 0.5: every candidate pixel has confidence >= 0.5, so FixMatch selects all of them
+    frac = float(stats["pseudo_label_fraction"])
+    assert 0.0 < frac <= 1.0
+    if variant == "fixmatch":
+        assert frac == pytest.approx(1.0)
+    assert float(stats["critic_loss_u"]) > 0.0
+    assert torch.isfinite(stats["actor_loss_u"])
+
+
+def test_ssl_step_with_nothing_selected_equals_on_losses():
+    """With tau = 1 (no pixel is that confident) lambda is 0 and the unlabeled losses vanish."""
+    cfg, learner = make("fixmatch", tau=1.0)
+    stats = train_step(learner, batch(), torch.Generator().manual_seed(0))
+    assert float(stats["pseudo_label_fraction"]) == 0.0
+    assert float(stats["critic_loss_u"]) == 0.0 and float(stats["actor_loss_u"]) == 0.0
+
+
+def test_labeled_view_none_uses_the_original_state():
+    cfg, learner = make("on")
+    cfg2 = cfg.model_copy(update={"augment": cfg.augment.model_copy(update={"labeled_view": "none"})})
+    learner.cfg = cfg2
+    b = batch()
+    stats = train_step(learner, b, torch.Generator().manual_seed(0))
+    # the critic loss is BCE at the logged pixel of the original state, before the update
+    cfg3, fresh = make("on")
+    with torch.no_grad():
+        emb = fresh.net.encode(b.states)
+        idx = torch.arange(4)
+        q = fresh.net.critic(emb[idx, :, b.pixels[:, 0], b.pixels[:, 1]][:, :, None, None],
+                             b.actions[:, :, None, None]).flatten()
+        ref = torch.nn.functional.binary_cross_entropy(q, b.rewards)
+    assert torch.allclose(stats["critic_loss"], ref, atol=1e-6)
+
+
+def test_one_hot_pixels():
+    m = one_hot_pixels(torch.tensor([[0, 1], [3, 3]]), (4, 4), torch.tensor([True, False]))
+    assert m.sum() == 1 and bool(m[0, 0, 1]) and not bool(m[1].any())
