@@ -1,0 +1,115 @@
+"""Speed figures of SSL-ConvSAC (issue 6): the SSL step against the ON step, and the cost of the
+contextual curriculum, soft weighting and top-k.
+
+``ssl.step_ratio`` times whole training steps (``sslbench.train.step.train_step``), FixMatch
+against ON, at batch 4 and 128 x 128 (quick: 64 x 64), interleaved, best of N. The three overheads
+differ from their base only inside the PseudoLabeler, so they are measured there, where the
+difference is not drowned in the step's timing noise: (time of select + weights with the option -
+without it) / time of one SSL step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import torch
+
+from sslbench.benchmarks import Figure
+from sslbench.ssl.labeler import PseudoLabeler
+from sslbench.ssl.thresholds import confidence
+from sslbench.train.config import SSLConfig, TrainConfig
+
+BATCH = 4
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _best_times(fns: dict[str, Callable[[], object]], reps: int, device: torch.device) -> dict[str, float]:
+    """Best-of-``reps`` seconds per function, the functions interleaved so load drifts hit all alike."""
+    for fn in fns.values():  # warm-up
+        fn()
+    best = {name: float("inf") for name in fns}
+    for _ in range(reps):
+        for name, fn in fns.items():
+            _sync(device)
+            t0 = time.perf_counter()
+            fn()
+            _sync(device)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
+def _step_fns(res: int, device: torch.device, variants: dict[str, dict]) -> dict[str, Callable[[], object]]:
+    from sslbench.model.convsac import ConvSAC
+    from sslbench.train.step import Batch, Learner, train_step
+
+    gen = torch.Generator(device=device).manual_seed(0)
+    cpu = torch.Generator().manual_seed(0)
+    batch = Batch(states=torch.rand(BATCH, 7, res, res, generator=cpu).to(device),
+                  pixels=torch.randint(0, res, (BATCH, 2), generator=cpu).to(device),
+                  actions=(torch.rand(BATCH, 3, generator=cpu) - 0.5).to(device),
+                  rewards=torch.randint(0, 2, (BATCH,), generator=cpu).float().to(device),
+                  index=torch.arange(BATCH, device=device))
+    fns = {}
+    for name, ssl in variants.items():
+        cfg = TrainConfig(data="(bench)", device=str(device), ssl=ssl)
+        torch.manual_seed(0)
+        learner = Learner.create(cfg, ConvSAC(cfg.network).to(device), (res, res), 64)
+        fns[name] = lambda learner=learner: train_step(learner, batch, gen)
+    return fns
+
+
+def _labeler_fns(res: int, device: torch.device, variants: dict[str, dict],
+                 num_samples: int) -> dict[str, Callable[[], object]]:
+    cpu = torch.Generator().manual_seed(1)
+    q = torch.rand(BATCH, res, res, generator=cpu).to(device)
+    valid = (torch.rand(BATCH, res, res, generator=cpu) < 0.9).to(device)
+    conf = confidence(q)
+    index = torch.arange(BATCH, device=device)
+    fns = {}
+    for name, ssl in variants.items():
+        pl = PseudoLabeler(SSLConfig(**ssl), (res, res), num_samples, device)
+        fns[name] = lambda pl=pl: pl.weights(pl.select(q, valid, index), conf, valid)
+    return fns
+
+
+def run(quick: bool) -> list[Figure]:
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    res = 64 if quick else 128
+    step_reps, lab_reps = (3, 10) if quick else (6, 30)
+    where = f"batch {BATCH}, {res}x{res}, {device.type}"
+
+    step = _best_times(_step_fns(res, device, {"on": {"variant": "on"}, "fixmatch": {"variant": "fixmatch"}}),
+                       step_reps, device)
+    ratio = step["fixmatch"] / step["on"]
+    figures = [Figure("ssl.step_ratio", ratio, "x", "<= 2.2", ratio <= 2.2,
+                      f"FixMatch step {step['fixmatch'] * 1e3:.1f} ms / ON step {step['on'] * 1e3:.1f} ms; {where}, "
+                      f"best of {step_reps}")]
+
+    variants = {
+        "flex": {"variant": "flexmatch"}, "flex_ctx": {"variant": "flexmatch", "contextual": True},
+        "free": {"variant": "freematch"}, "free_ctx": {"variant": "freematch", "contextual": True},
+        "fix": {"variant": "fixmatch"}, "fix_soft": {"variant": "fixmatch", "soft": True},
+        "fix_top100": {"variant": "fixmatch", "topk": 100},
+    }
+    lab = _best_times(_labeler_fns(res, device, variants, num_samples=256 if quick else 1024), lab_reps, device)
+    ssl_step = step["fixmatch"]
+
+    def overhead(name: str, option: str, base: str, what: str) -> Figure:
+        value = max(0.0, lab[option] - lab[base]) / ssl_step
+        return Figure(name, value, "fraction", "<= 0.05", value <= 0.05,
+                      f"{what}: select+weights {lab[option] * 1e3:.2f} ms vs {lab[base] * 1e3:.2f} ms, "
+                      f"over an SSL step of {ssl_step * 1e3:.1f} ms; {where}")
+
+    ctx = max(("flex", "free"), key=lambda b: lab[f"{b}_ctx"] - lab[b])
+    figures += [
+        overhead("ssl.contextual_overhead", f"{ctx}_ctx", ctx,
+                 f"{'FlexMatch' if ctx == 'flex' else 'FreeMatch'} contextual vs global (the larger of the two)"),
+        overhead("ssl.soft_overhead", "fix_soft", "fix", "soft vs hard weighting"),
+        overhead("ssl.topk_overhead", "fix_top100", "fix", "top-100 vs full"),
+    ]
+    return figures
