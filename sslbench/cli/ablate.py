@@ -96,7 +96,8 @@ def ablate(
                       f"{len(plan.runs) - done} to run on {workers} worker(s) x {threads} thread(s): "
                       f"about {_fmt_s(eta)} ({basis})")
         if fingerprint is None:
-            console.print(f"dataset {dataset} is not there yet: it will be collected first; run ids are provisional")
+            what = "split" if dataset.exists() else "collected and split"
+            console.print(f"dataset {dataset} will be {what} first (not timed above); run ids are provisional")
         for r in plan.runs[:10]:
             console.print(f"  {'[green]done[/green]' if r.done else 'todo'}  {r.name}")
         if len(plan.runs) > 10:
@@ -106,7 +107,7 @@ def ablate(
     def render(state: dict):
         elapsed = __import__("time").monotonic() - state["start"]
         fin, total_todo = state["finished"], state["finished"] + state["left"]
-        eta_s = elapsed / fin * state["left"] / 1 if fin else eta
+        eta_s = elapsed / fin * state["left"] if fin else eta
         head = (f"[bold]{state['done_before'] + fin}/{state['total']}[/bold] done  "
                 f"running {state['running']}  left {state['left']}  "
                 f"[{'red' if state['failed'] else 'green'}]failed {state['failed']}[/]  "

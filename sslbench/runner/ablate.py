@@ -33,6 +33,8 @@ from sslbench.runner.worker import DEFAULT_TRAIN, git_commit
 SPLIT_ATTR = "sslbench.runner.split"
 #: Rough cost when no run is done yet: seconds per (training sample x epoch) at 32x32, per thread.
 ROUGH_S_PER_SAMPLE_EPOCH = 0.004
+#: Rough fixed cost of a run (process, data loading, evaluation) when no run is done yet.
+ROUGH_S_PER_RUN = 3.0
 
 
 # ---------------------------------------------------------------- dataset
@@ -144,7 +146,8 @@ def estimate_seconds(plan: Plan, runs_dir: str | Path, workers: int, resolution:
         rate, basis = statistics.median(rates), f"from {len(rates)} done runs"
     else:
         rate, basis = ROUGH_S_PER_SAMPLE_EPOCH * (resolution / 32) ** 2, "rough default"
-    total = sum(_units(r) * rate for r in todo)
+    fixed = 0.0 if rates else ROUGH_S_PER_RUN
+    total = sum(_units(r) * rate + fixed for r in todo)
     return total / max(1, workers), basis
 
 

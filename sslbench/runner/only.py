@@ -47,8 +47,10 @@ def _value(axis: str, text: str, expr: str) -> Any:
 
 
 def _numeric(v: Any) -> float | None:
-    if isinstance(v, bool) or v is None or v == "full":
-        return float("inf") if v == "full" else None
+    if v == "full":
+        return float("inf")
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
     return float(v)
 
 

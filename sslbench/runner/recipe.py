@@ -24,14 +24,15 @@ to the top level.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import itertools
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import yaml
-from pydantic import Field, field_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from sslbench.config import StrictModel, validate
 from sslbench.errors import UserError
@@ -125,11 +126,45 @@ def load_recipe(path: str | Path) -> Recipe:
         raise UserError(f"recipe {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
     if not isinstance(data, dict):
         raise UserError(f"recipe {path}: expected a mapping with dataset, train and grid")
-    recipe = validate(Recipe, data, where=f"recipe {path}")
+    recipe = _validate_recipe(data, where=f"recipe {path}")
     if "data" in recipe.train:
         raise UserError(f"recipe {path}: train.data is set from dataset.path; remove it")
     base_config(recipe, where=f"recipe {path}")  # unknown train keys fail now, not mid-grid
     return recipe
+
+
+def _model_at(model: Any, loc: tuple) -> Any:
+    """The model a (nested, list-indexed) location points into, or None."""
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if not (isinstance(model, type) and issubclass(model, BaseModel)) or part not in model.model_fields:
+            return None
+        ann = model.model_fields[part].annotation
+        stack, model = [ann], None
+        while stack:  # find a model inside Optional[...] / list[...]
+            a = stack.pop()
+            if isinstance(a, type) and issubclass(a, BaseModel):
+                model = a
+                break
+            stack.extend(get_args(a))
+    return model
+
+
+def _validate_recipe(data: Any, where: str) -> Recipe:
+    """Like :func:`sslbench.config.validate`, but also names the nearest key inside lists of blocks."""
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(err.get("loc", ()))
+        if err.get("type") == "extra_forbidden" and any(isinstance(p, int) for p in loc):
+            owner = _model_at(Recipe, loc[:-1])
+            near = difflib.get_close_matches(str(loc[-1]), list(owner.model_fields) if owner else [], n=1, cutoff=0.5)
+            key = ".".join(map(str, loc))
+            hint = f"; did you mean {'.'.join([*map(str, loc[:-1]), near[0]])!r}?" if near else ""
+            raise UserError(f"{where}: unknown key {key!r}{hint}") from None
+        return validate(Recipe, data, where=where)
 
 
 def recipe_hash(recipe: Recipe) -> str:
