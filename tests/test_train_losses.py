@@ -54,7 +54,7 @@ def test_unlabeled_losses_vanish_with_zero_weights_and_pass_gradient_pixelwise()
     expected = torch.zeros(1, 3, 3)
     expected[0, 1, 2] = -1 / (8 * 0.3)
     assert torch.allclose(q.grad, expected, atol=1e-6)
-    assert float(losses.unlabeled_actor_loss(torch.zeros(1, 3, 3), torch.ones(1, 3, 3), q, 1.0)) == 0.0
+    assert float(losses.unlabeled_actor_loss(torch.zeros(1, 3, 3), torch.ones(1, 3, 3), q.detach(), 1.0)) == 0.0
 
 
 def test_alpha_loss_gradient():
@@ -64,3 +64,11 @@ def test_alpha_loss_gradient():
     # L = -log_alpha * mean(logp + target) -> dL/dlog_alpha = -mean(logp) - target = 1.5 + 3 = 4.5
     assert math.isclose(float(log_alpha.grad), 4.5, rel_tol=1e-6)
     assert logp.grad is None  # log pi is detached in the temperature loss
+
+
+def test_bce_matches_torch_and_propagates_nan():
+    q = torch.tensor([1e-8, 0.3, 0.7, 1.0 - 1e-7, 0.0, 1.0])
+    y = torch.tensor([1.0, 0.0, 1.0, 0.0, 1.0, 0.0])
+    assert torch.allclose(losses.bce(q, y), torch.nn.functional.binary_cross_entropy(q, y, reduction="none"),
+                          rtol=1e-4)
+    assert torch.isnan(losses.labeled_critic_loss(torch.tensor([float("nan")]), torch.tensor([1.0])))

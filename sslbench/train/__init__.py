@@ -1,0 +1,13 @@
+"""ConvSAC / SSL-ConvSAC training: config, losses, the training step, the loop, evaluation, pretraining."""
+
+from sslbench.train.config import TrainConfig
+
+
+def train(cfg: TrainConfig, out_dir, progress: bool = True) -> dict:
+    """Train one run into ``out_dir`` (see :func:`sslbench.train.loop.train`)."""
+    from sslbench.train.loop import train as _train
+
+    return _train(cfg, out_dir, progress)
+
+
+__all__ = ["TrainConfig", "train"]

@@ -16,7 +16,6 @@ augmented view); the mean is then over the samples with weight > 0.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -27,8 +26,11 @@ def _weighted_mean(x: Tensor, weight: Tensor | None) -> Tensor:
 
 
 def bce(q: Tensor, target: Tensor) -> Tensor:
-    """Element-wise binary cross-entropy of probabilities ``q`` against targets (log clamped at -100)."""
-    return F.binary_cross_entropy(q, target.to(q.dtype), reduction="none")
+    """Element-wise binary cross-entropy of probabilities ``q`` against targets, logs clamped at -100 as in
+    ``F.binary_cross_entropy`` (written out so that a NaN propagates into the divergence check instead of
+    tripping that function's range check, a device-side assert on CUDA)."""
+    y = target.to(q.dtype)
+    return -(y * torch.log(q).clamp_min(-100.0) + (1.0 - y) * torch.log1p(-q).clamp_min(-100.0))
 
 
 def labeled_critic_loss(q: Tensor, reward: Tensor, weight: Tensor | None = None) -> Tensor:

@@ -1,0 +1,207 @@
+"""``train(cfg, out_dir)``: epochs of the training step over the train split, evaluation, checkpoints, resume.
+
+Run directory (docs/architecture.md): ``config.json`` (resolved), ``metrics.jsonl`` (one line per epoch),
+``checkpoint.pt`` (after every epoch, atomic), ``result.json``.
+
+Randomness: epoch ``e`` draws its shuffle from a CPU generator seeded with ``(seed, e, 0)`` and its
+augmentation and actor samples from a generator on the training device seeded with ``(seed, e, 1)``.
+With the networks, optimizers, temperature and PseudoLabeler state restored from the checkpoint, a
+resumed run therefore computes exactly the numbers of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sslbench.atomic import write_bytes, write_json, write_text
+from sslbench.errors import UserError
+from sslbench.train.config import TrainConfig
+
+CHECKPOINT = "checkpoint.pt"
+METRIC_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseudo_label_fraction")
+# config keys that may change when a run directory is resumed
+RESUMABLE_CHANGES = ("epochs", "device", "threads")
+
+
+def epoch_seed(seed: int, epoch: int, stream: int) -> int:
+    """A distinct 63-bit seed per (run seed, epoch, stream)."""
+    return (seed * 1_000_003 + epoch * 7_919 + stream * 104_729 + 0x5EED) % (2**63 - 1)
+
+
+def resolve_device(name: str) -> torch.device:
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise UserError(f"unknown device {name!r}; use cpu or cuda[:N]") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"device {name!r} requested but CUDA is not available here")
+    if device.type not in ("cpu", "cuda"):
+        raise UserError(f"unsupported device {name!r}; use cpu or cuda[:N]")
+    return device
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
+
+
+def _save_bytes(obj: Any) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def _check_same_run(out: Path, resolved: dict) -> None:
+    path = out / "config.json"
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise UserError(f"{path} is unreadable; use a new --out directory") from None
+    for key in sorted(set(old) | set(resolved)):
+        if key not in RESUMABLE_CHANGES and old.get(key) != resolved.get(key):
+            raise UserError(f"{out} holds a run with a different {key!r}; use a new --out directory to start another run")
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    """Train, evaluate each epoch, checkpoint; resume when ``out_dir`` holds a checkpoint. Returns result.json."""
+    from sslbench.dataset import load_split
+    from sslbench.model.checkpoint import FORMAT, FORMAT_VERSION, build_model, read_checkpoint
+    from sslbench.model.convsac import ConvSAC
+    from sslbench.train.step import Learner
+
+    out = Path(out_dir)
+    device = resolve_device(cfg.device)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+
+    # everything a user can get wrong is checked before anything is written
+    init_ckpt = read_checkpoint(cfg.init) if cfg.init else None
+    if init_ckpt is not None:
+        from sslbench.config import validate
+        from sslbench.train.config import NetworkConfig
+
+        cfg = cfg.model_copy(update={"network": validate(NetworkConfig, init_ckpt["network"], f"{cfg.init} network")})
+    train_split = load_split(cfg.data, cfg.train_split, size=cfg.train_size)
+    eval_split = load_split(cfg.data, cfg.eval_split)
+    n = int(train_split.states.shape[0])
+    if n == 0:
+        raise UserError(f"{cfg.data}: split {cfg.train_split!r} is empty")
+    resolved = cfg.model_dump(mode="json")
+    _check_same_run(out, resolved)
+
+    result_path = out / "result.json"
+    if result_path.exists() and (out / CHECKPOINT).exists():
+        old = json.loads(result_path.read_text())
+        if old.get("status") == "diverged" or (old.get("status") == "ok" and old.get("epochs") == cfg.epochs):
+            return old
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "config.json", resolved)
+
+    torch.manual_seed(cfg.seed)  # module initialisation only; the run itself uses explicit generators
+    net = ConvSAC(cfg.network).to(device)
+    if init_ckpt is not None:
+        net.load_state_dict(build_model(init_ckpt, "ema").state_dict())
+    image_shape = tuple(int(v) for v in train_split.states.shape[-2:])
+    learner = Learner.create(cfg, net, image_shape, n)
+
+    state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0}
+    ckpt_path = out / CHECKPOINT
+    if ckpt_path.exists():
+        ckpt = read_checkpoint(ckpt_path, device)
+        learner.load_state_dict(ckpt)
+        state = {k: ckpt[k] for k in state}
+        state["history"] = list(state["history"])
+    baseline = None
+    try:
+        from sslbench.train.evaluate import constant_predictor_mse
+
+        baseline = constant_predictor_mse(train_split.rewards, eval_split)
+    except Exception:  # a baseline is informative only
+        pass
+
+    def result(status: str, diverged_epoch: int | None = None, reason: str | None = None) -> dict:
+        last = state["history"][-1] if state["history"] else {}
+        ssl = cfg.ssl.variant != "on"
+        fr = [h["pseudo_label_fraction"] for h in state["history"]]
+        return {
+            "eval_mse": last.get("eval_mse"), "eval_mse_attempts": last.get("eval_mse_attempts"),
+            "eval_mse_negatives": last.get("eval_mse_negatives"), "eval_bce": last.get("eval_bce"),
+            "epochs": state["epoch"], "status": status, "diverged_epoch": diverged_epoch, "reason": reason,
+            "pseudo_label_fraction_first": fr[0] if ssl and fr else None,
+            "pseudo_label_fraction_last": fr[-1] if ssl and fr else None,
+            "train_size": n, "wall_time_s": state["wall_time_s"], "device": str(device),
+            "constant_predictor_mse": baseline, "variant": cfg.ssl.variant,
+        }
+
+    write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
+    try:
+        outcome = _epochs(cfg, learner, train_split, eval_split, device, state, out, progress,
+                          lambda: {"format": FORMAT, "format_version": FORMAT_VERSION,
+                                   "network": cfg.network.model_dump(mode="json"),
+                                   **learner.state_dict(), **state, "config": resolved})
+    except (KeyboardInterrupt, UserError):
+        raise
+    except Exception as exc:  # the run failed: record why, keep the last checkpoint for a retry
+        res = result("failed", reason=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500])
+        write_json(result_path, res)
+        return res
+    res = result(*outcome)
+    write_json(result_path, res)
+    return res
+
+
+def _epochs(cfg, learner, train_split, eval_split, device, state, out, progress, payload):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from sslbench.train.evaluate import evaluate
+    from sslbench.train.step import Batch, train_step
+
+    states = train_split.states.to(device)
+    pixels = train_split.pixels.long().to(device)
+    actions = train_split.actions.float().to(device)
+    rewards = train_split.rewards.float().to(device)
+    n, bsz = states.shape[0], cfg.optim.batch_size
+    steps = math.ceil(n / bsz)
+    learner.net.train()
+    columns = [TextColumn("[bold]train[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TimeRemainingColumn()]
+    with Progress(*columns, disable=not progress, transient=False) as bar:
+        task = bar.add_task(cfg.ssl.variant, total=cfg.epochs, completed=state["epoch"])
+        for epoch in range(state["epoch"], cfg.epochs):
+            t0 = time.perf_counter()
+            perm = torch.randperm(n, generator=torch.Generator().manual_seed(epoch_seed(cfg.seed, epoch, 0)))
+            perm = perm.to(device)
+            gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, epoch, 1))
+            sums = torch.zeros(len(METRIC_KEYS), device=device)
+            nonfinite = torch.zeros((), dtype=torch.bool, device=device)
+            for i in range(steps):
+                idx = perm[i * bsz:(i + 1) * bsz]
+                stats = train_step(learner, Batch(states[idx], pixels[idx], actions[idx], rewards[idx], idx), gen)
+                sums += torch.stack([stats[k] for k in METRIC_KEYS])
+                nonfinite |= stats["nonfinite"]
+            means = (sums / steps).tolist()  # the one sync of the epoch
+            if bool(nonfinite) or not all(math.isfinite(v) for v in means):
+                return ("diverged", epoch + 1, f"non-finite loss in epoch {epoch + 1}")
+            ev = evaluate(learner.ema, eval_split, device)
+            if not math.isfinite(ev["eval_mse"]):
+                return ("diverged", epoch + 1, f"non-finite evaluation in epoch {epoch + 1}")
+            state["wall_time_s"] = state["wall_time_s"] + time.perf_counter() - t0
+            line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev, "wall_time_s": state["wall_time_s"]}
+            if cfg.ssl.variant == "on":
+                line["pseudo_label_fraction"] = None
+            line = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in line.items()}
+            state["history"].append(line)
+            state["epoch"] = epoch + 1
+            write_bytes(out / CHECKPOINT, _save_bytes(payload()))
+            write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
+            bar.update(task, advance=1, description=f"{cfg.ssl.variant} mse {ev['eval_mse']:.4f}")
+    return ("ok",)
