@@ -1,0 +1,107 @@
+"""Approximate ground-truth Q and action maps from the simulator's geometry, and their validation.
+
+For every heightmap pixel a vertical ray finds the top surface: the object it belongs to (the object
+mask), its point and its normal. The action map is the head-on approach to that surface
+(``normal_to_euler(n)``, the paper's "negative surface normal"), and the Q map is the seal rule of
+:mod:`sslbench.sim.suction` evaluated for that action at every pixel at once (batched rays), times the
+peel-torque test of the object's weight about the contact. So ``q = 1`` where a suction cup approaching
+head-on would seal on a movable object and could hold it; 0 elsewhere (floor, wall, edges, curved or
+steep patches).
+
+:func:`agreement` validates the maps against actual simulated attempts (seal, lift, hold) executed with
+the ground-truth action at sampled object pixels, from the camera heightmap as a policy would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from sslbench.geometry import normal_to_euler, pixel_to_world
+from sslbench.sim.cell import Cell
+from sslbench.sim.suction import SuctionConfig, cast_rays, lift_and_hold, peel_torque, seal_test
+
+
+@dataclass
+class TopSurface:
+    """Per heightmap pixel: the body hit from above (-1 none), the point and the normal (H,W,3)."""
+
+    body: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+
+
+def top_surface(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[int, int]) -> TopSurface:
+    """Cast one vertical ray per pixel centre, from above the bounds down to just below the floor."""
+    h, w = shape
+    rc = np.stack(np.meshgrid(np.arange(h), np.arange(w), indexing="ij"), axis=-1).reshape(-1, 2)
+    xy = pixel_to_world(rc, bounds, pixel_size)
+    top = np.full((len(xy), 1), bounds[2, 1] + 0.05)
+    bottom = np.full((len(xy), 1), bounds[2, 0] - 0.01)
+    body, _, pos, nrm = cast_rays(cell.client, np.hstack([xy, top]), np.hstack([xy, bottom]))
+    nrm = np.where(body[:, None] >= 0, nrm, np.array([0.0, 0.0, 1.0]))
+    pos = np.where(body[:, None] >= 0, pos, np.hstack([xy, np.full((len(xy), 1), bounds[2, 0])]))
+    return TopSurface(body.reshape(h, w), pos.reshape(h, w, 3), nrm.reshape(h, w, 3))
+
+
+def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[int, int],
+                      cfg: SuctionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene."""
+    surf = top_surface(cell, bounds, pixel_size, shape)
+    action = normal_to_euler(surf.normal)
+    seal = seal_test(cell, surf.point.reshape(-1, 3), action.reshape(-1, 3), cfg)
+    ok = seal.ok.copy()
+    if ok.any():
+        torque = np.zeros(ok.shape)
+        for body in np.unique(seal.body[ok]):
+            com, _ = p.getBasePositionAndOrientation(int(body), physicsClientId=cell.client)
+            mass = p.getDynamicsInfo(int(body), -1, physicsClientId=cell.client)[0]
+            sel = ok & (seal.body == body)
+            torque[sel] = [peel_torque(c, com, mass) for c in seal.contact[sel]]
+        ok &= torque <= cfg.max_torque
+    return ok.reshape(shape).astype(np.float32), action.astype(np.float32)
+
+
+@dataclass
+class Agreement:
+    checked: int
+    agreed: int
+    positives: int  # pixels the map called graspable
+    true_positive: int
+    true_negative: int
+
+    @property
+    def rate(self) -> float:
+        return self.agreed / self.checked if self.checked else float("nan")
+
+
+def agreement(cell: Cell, gt_q: np.ndarray, gt_action: np.ndarray, height: np.ndarray, bounds: np.ndarray,
+              pixel_size: float, cfg: SuctionConfig, rng: np.random.Generator, samples: int = 20) -> Agreement:
+    """Execute ``samples`` attempts (half on pixels the map calls graspable when it has them, the rest on
+    other object pixels) with the ground-truth action and the camera heightmap's point, restoring the
+    scene after each; count how often the map's prediction ``gt_q > 0.5`` matches the outcome."""
+    on_object = height > 0.006
+    pos = np.flatnonzero((gt_q > 0.5) & on_object)
+    neg = np.flatnonzero((gt_q <= 0.5) & on_object)
+    n_pos = min(len(pos), samples // 2)
+    picks = list(rng.choice(pos, n_pos, replace=False)) if n_pos else []
+    n_neg = min(len(neg), samples - n_pos)
+    picks += list(rng.choice(neg, n_neg, replace=False)) if n_neg else []
+    state = p.saveState(physicsClientId=cell.client)
+    agreed = tp = tn = positives = 0
+    for flat in picks:
+        r, c = np.unravel_index(int(flat), gt_q.shape)
+        xy = pixel_to_world(np.array([r, c]), bounds, pixel_size)
+        point = np.array([xy[0], xy[1], bounds[2, 0] + height[r, c]])
+        predicted = bool(gt_q[r, c] > 0.5)
+        seal = seal_test(cell, point[None], gt_action[r, c][None].astype(np.float64), cfg)
+        held = bool(seal.ok[0]) and lift_and_hold(cell, int(seal.body[0]), seal.contact[0], cfg)[0]
+        p.restoreState(stateId=state, physicsClientId=cell.client)
+        positives += predicted
+        agreed += predicted == held
+        tp += predicted and held
+        tn += (not predicted) and (not held)
+    p.removeState(state, physicsClientId=cell.client)
+    return Agreement(len(picks), agreed, positives, tp, tn)
