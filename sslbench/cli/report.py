@@ -1,0 +1,41 @@
+"""``sslbench report``: turn a runs directory into Table I / II, the comparison with the paper and figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("report")
+    def report(
+        runs_dir: Path = typer.Argument(..., help="directory holding the run directories (searched recursively)"),
+        recipe: Path = typer.Option(None, "--recipe", help="recipe YAML: its hash and the seeds it expects per cell"),
+        fmt: str = typer.Option("all", "--format", help="markdown, latex, csv or all (comma-separated allowed)"),
+        out: Path = typer.Option(Path("reports/latest"), "--out", help="output directory"),
+        figures: bool = typer.Option(True, "--figures/--no-figures", help="render the PNG/PDF figures"),
+    ) -> None:
+        """Regenerate the paper's Table I (and Table II for online runs), figures and provenance from runs."""
+        from rich.console import Console  # noqa: PLC0415
+
+        from sslbench.report.core import build_report, parse_formats, provenance_lines, save_report  # noqa: PLC0415
+        from sslbench.report.render import to_rich  # noqa: PLC0415
+
+        formats = parse_formats(fmt)
+        rep = build_report(runs_dir, recipe, figures)
+        written = save_report(rep, out, formats, figures)
+        console = Console()
+        for name in ("table1", "table2"):
+            t = rep.table(name)
+            if t is not None:
+                console.print(to_rich(t))
+        mark = {"reproduced": "[green]reproduced[/green]", "not reproduced": "[red]not reproduced[/red]",
+                "not checked": "[yellow]not checked[/yellow]"}
+        for f in rep.findings:
+            console.print(f"Finding {f.number}: {mark[f.status]}: {f.claim} {f.detail}", highlight=False)
+        if rep.spearman is not None:
+            console.print(f"Spearman rank correlation with the paper's Table I: {rep.spearman:.2f}")
+        for k, v in provenance_lines(rep.provenance):
+            console.print(f"[dim]{k}:[/dim] {v}", highlight=False, markup=True)
+        console.print(f"Wrote {len(written)} files to {out}")

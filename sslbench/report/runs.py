@@ -1,0 +1,336 @@
+"""Find and read run directories; the cell key of a run; what a recipe expects.
+
+A run directory holds ``config.json`` and ``result.json`` (and ``metrics.jsonl``, and ``run.json`` + ``DONE``
+when the runner made it). A directory with a config or a lock but no result is *incomplete*: it is counted,
+not reported.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sslbench.errors import UserError
+
+METHOD_ORDER = ("on", "fixmatch", "freematch", "flexmatch")
+METHOD_SHORT = {"on": "ON", "fixmatch": "FI", "flexmatch": "FL", "freematch": "FR"}
+METHOD_NAME = {"on": "ON", "fixmatch": "FixMatch", "flexmatch": "FlexMatch", "freematch": "FreeMatch"}
+
+
+@dataclass(frozen=True, order=True)
+class CellKey:
+    """One cell of Table I (or one variant of Table II): everything but the seed."""
+
+    method: str
+    tau: float | None
+    tau_lb: float | None
+    soft: bool
+    contextual: bool
+    topk: int | None  # None = full
+    train_size: int | None
+
+    @property
+    def variant(self) -> "CellKey":
+        """The same cell without the top-k choice (a row of Table I)."""
+        return CellKey(self.method, self.tau, self.tau_lb, self.soft, self.contextual, None, self.train_size)
+
+
+def _round(x: Any) -> float | None:
+    return None if x is None else round(float(x), 6)
+
+
+def cell_key(ssl: dict, train_size: int | None) -> CellKey:
+    """The cell of a run from its config's ``ssl`` section, normalised so equal settings compare equal.
+
+    ON ignores every SSL option; FixMatch has no lower bound; FreeMatch's threshold is self-adaptive (no tau).
+    """
+    method = str(ssl.get("variant", "on"))
+    tau, tau_lb = _round(ssl.get("tau", 0.95)), _round(ssl.get("tau_lb"))
+    soft, contextual = bool(ssl.get("soft", False)), bool(ssl.get("contextual", False))
+    topk = ssl.get("topk")
+    topk = None if topk is None else int(topk)
+    if method == "on":
+        return CellKey("on", None, None, False, False, None, train_size)
+    if method == "fixmatch":
+        tau_lb = None
+    if method == "freematch":
+        tau = None
+    return CellKey(method, tau, tau_lb, soft, contextual, topk, train_size)
+
+
+def _finite(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+@dataclass
+class Run:
+    path: Path
+    run_id: str
+    kind: str  # "offline" (a training run, Table I) or "online" (Table II)
+    key: CellKey
+    seed: int
+    status: str
+    config: dict
+    result: dict
+    run_info: dict  # run.json, {} when absent
+    metrics: list[dict] = field(default_factory=list)
+
+    @property
+    def eval_mse(self) -> float | None:
+        return _finite(self.result.get("eval_mse"))
+
+    @property
+    def compute_time_s(self) -> float | None:
+        return _finite(self.run_info.get("compute_time_s", self.result.get("wall_time_s")))
+
+    @property
+    def device(self) -> str | None:
+        return self.run_info.get("device") or self.result.get("device") or self.config.get("device")
+
+
+@dataclass
+class RunSet:
+    runs_dir: Path
+    runs: list[Run]
+    incomplete: list[Path]
+    unreadable: list[str]  # "path: why"
+
+    @property
+    def offline(self) -> list[Run]:
+        return [r for r in self.runs if r.kind == "offline"]
+
+    @property
+    def online(self) -> list[Run]:
+        return [r for r in self.runs if r.kind == "online"]
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def read_metrics(path: Path) -> list[dict]:
+    """The lines of a ``metrics.jsonl``; a torn last line (a run killed mid-write) is skipped."""
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+    return rows
+
+
+def _has_lock(filenames: list[str]) -> bool:
+    return any(n == "lock" or n.upper() == "LOCK" or n.endswith(".lock") for n in filenames)
+
+
+def _load_run(path: Path) -> Run:
+    config, result = _read_json(path / "config.json"), _read_json(path / "result.json")
+    if not isinstance(config, dict) or not isinstance(result, dict):
+        raise ValueError("config.json and result.json must hold JSON objects")
+    info = _read_json(path / "run.json") if (path / "run.json").is_file() else {}
+    ssl = config.get("ssl") or {}
+    kind = "online" if result.get("kind") == "online" else "offline"
+    train_size = config.get("train_size") if config.get("train_size") is not None else result.get("train_size")
+    key = cell_key(ssl, None if kind == "online" or train_size is None else int(train_size))
+    return Run(
+        path=path,
+        run_id=str(info.get("run_id") or path.name),
+        kind=kind,
+        key=key,
+        seed=int(config.get("seed", 0)),
+        status=str(result.get("status", "ok")),
+        config=config,
+        result=result,
+        run_info=info if isinstance(info, dict) else {},
+        metrics=read_metrics(path / "metrics.jsonl"),
+    )
+
+
+def load_runs(runs_dir: str | os.PathLike) -> RunSet:
+    """Every run under ``runs_dir`` (searched recursively); raises UserError when there is none."""
+    root = Path(runs_dir)
+    if not root.exists():
+        raise UserError(f"runs directory {str(root)!r} does not exist")
+    if not root.is_dir():
+        raise UserError(f"{str(root)!r} is not a directory")
+    runs, incomplete, unreadable = [], [], []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        here = Path(dirpath)
+        if "result.json" in filenames and "config.json" in filenames:
+            dirnames[:] = []
+            try:
+                runs.append(_load_run(here))
+            except (ValueError, TypeError, KeyError, OSError) as exc:
+                unreadable.append(f"{here}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        elif here != root and ("config.json" in filenames or _has_lock(filenames)):
+            dirnames[:] = []
+            incomplete.append(here)
+    if not runs:
+        extra = f" ({len(incomplete)} incomplete, {len(unreadable)} unreadable)" if incomplete or unreadable else ""
+        raise UserError(f"no finished runs in {str(root)!r}: expected directories with result.json and config.json{extra}")
+    runs.sort(key=lambda r: (r.kind, sort_key(r.key), r.seed, str(r.path)))
+    return RunSet(root, runs, incomplete, unreadable)
+
+
+def sort_key(key: CellKey) -> tuple:
+    """Paper order: ON, FixMatch, FreeMatch, FlexMatch; tau_lb high to low; S/C as N N, Y N, N Y, Y Y."""
+    m = METHOD_ORDER.index(key.method) if key.method in METHOD_ORDER else len(METHOD_ORDER)
+    return (
+        m, key.method, -(key.tau or 0.0), -(key.tau_lb if key.tau_lb is not None else -1.0),
+        key.contextual, key.soft, key.train_size or 0, key.topk is None, key.topk or 0,
+    )
+
+
+
+# ----------------------------------------------------------------------------------------------- recipes
+
+
+@dataclass
+class RecipeInfo:
+    path: str
+    sha256: str
+    source: str  # "runner" (expanded by sslbench.runner.recipe) or "yaml" (read as plain YAML)
+    seeds: int | None  # seeds per cell the recipe names
+    expected: dict[CellKey, int] | None  # seeds per cell, when the runner could expand the recipe
+    expected_online: dict[CellKey, int] | None = None
+
+
+def _find_seeds(obj: Any) -> int | None:
+    """The number of seeds a plain-YAML recipe names (a ``seed``/``seeds`` list, or ``seeds: N``)."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k in ("seed", "seeds"):
+                if isinstance(v, list) and v:
+                    return len(v)
+                if isinstance(v, dict) and isinstance(v.get("values"), list):
+                    return len(v["values"])
+                if k == "seeds" and isinstance(v, int) and not isinstance(v, bool) and v > 0:
+                    return v
+        for v in obj.values():
+            n = _find_seeds(v)
+            if n:
+                return n
+    elif isinstance(obj, list):
+        for v in obj:
+            n = _find_seeds(v)
+            if n:
+                return n
+    return None
+
+
+def _as_dict(obj: Any) -> dict | None:
+    for attr in ("config", "train", "cfg", "resolved"):
+        inner = getattr(obj, attr, None)
+        if inner is not None and not callable(inner):
+            obj = inner
+            break
+    if hasattr(obj, "model_dump"):
+        obj = obj.model_dump(mode="json")
+    if isinstance(obj, dict):
+        if "ssl" in obj:
+            return obj
+        for attr in ("config", "train"):
+            if isinstance(obj.get(attr), dict) and "ssl" in obj[attr]:
+                return obj[attr]
+    return None
+
+
+def _expand_with_runner(path: Path) -> list[dict] | None:
+    """Expand the recipe with the runner's schema when that module exists; None when it cannot."""
+    try:
+        from sslbench.runner import recipe as recipe_mod  # noqa: PLC0415
+    except ImportError:
+        return None
+    loader = next((getattr(recipe_mod, n) for n in ("load_recipe", "load", "read_recipe") if hasattr(recipe_mod, n)), None)
+    if loader is None:
+        return None
+    recipe = loader(path)  # a UserError (an invalid recipe) goes to the user
+    items = None
+    for name in ("expand", "expand_recipe", "expand_runs", "plan_runs"):
+        fn = getattr(recipe_mod, name, None)
+        if callable(fn):
+            items = fn(recipe)
+            break
+        meth = getattr(recipe, name, None)
+        if callable(meth):
+            items = meth()
+            break
+    if items is None:
+        meth = getattr(recipe, "runs", None)
+        items = meth() if callable(meth) else None
+    if items is None:
+        return None
+    configs = [_as_dict(it) for it in items]
+    if not configs or any(c is None for c in configs):
+        return None
+    return configs
+
+
+def read_recipe(path: str | os.PathLike) -> RecipeInfo:
+    """Hash a recipe and find how many seeds it asks per cell (per cell exactly when the runner can expand it)."""
+    import yaml  # noqa: PLC0415
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"recipe {str(p)!r} does not exist")
+    raw = p.read_bytes()
+    try:
+        data = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        raise UserError(f"recipe {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    sha = hashlib.sha256(raw).hexdigest()
+    try:
+        configs = _expand_with_runner(p)
+    except UserError:
+        raise
+    except Exception:  # noqa: BLE001 - another stage's API we only adapt to; plain YAML is the fallback
+        configs = None
+    if configs is None:
+        return RecipeInfo(str(p), sha, "yaml", _find_seeds(data), None)
+    offline: dict[CellKey, set] = {}
+    online: dict[CellKey, set] = {}
+    for cfg in configs:
+        is_online = "online" in cfg or str(cfg.get("kind", "")) == "online"
+        key = cell_key(cfg.get("ssl") or {}, None if is_online or cfg.get("train_size") is None else int(cfg["train_size"]))
+        (online if is_online else offline).setdefault(key, set()).add(cfg.get("seed", 0))
+    seeds = Counter(len(s) for s in [*offline.values(), *online.values()]).most_common(1)
+    return RecipeInfo(
+        str(p), sha, "runner", seeds[0][0] if seeds else None,
+        {k: len(s) for k, s in offline.items()}, {k: len(s) for k, s in online.items()},
+    )
+
+
+def expected_seeds(runs: list[Run], recipe: RecipeInfo | None, online: bool = False) -> tuple[dict[CellKey, int], str]:
+    """Seeds expected per cell and a sentence saying where that number comes from."""
+    observed: dict[CellKey, set] = {}
+    for r in runs:
+        observed.setdefault(r.key, set()).add(r.seed)
+    per_cell = recipe.expected_online if (recipe and online) else (recipe.expected if recipe else None)
+    if per_cell:
+        out = dict(per_cell)
+        for k, s in observed.items():
+            out.setdefault(k, len(s))
+        return out, f"expanded from the recipe {recipe.path}"
+    if recipe and recipe.seeds:
+        return {k: max(recipe.seeds, len(s)) for k, s in observed.items()}, (
+            f"{recipe.seeds} seeds per cell named by the recipe (cells: those found)")
+    most = max((len(s) for s in observed.values()), default=0)
+    return {k: most for k in observed}, f"no recipe given: the most seeds any cell has ({most})"
