@@ -47,8 +47,8 @@ def test_holes_are_filled_from_nearest_cell():
     depth[:, :40] = 0.0  # a band of missing depth readings
     _, hhm = project(color, depth, intr, ext, BOUNDS, PS)
     assert np.isfinite(hhm).all() and hhm.min() >= 0.0
-    empty = np.zeros((4, 4), np.float32)
-    chm, hhm = project(np.zeros((4, 4, 3), np.uint8), empty, intr, ext, BOUNDS, PS)
+    empty = np.zeros((240, 320), np.float32)
+    chm, hhm = project(np.zeros((240, 320, 3), np.uint8), empty, intr, ext, BOUNDS, PS)
     assert (hhm == 0).all() and (chm == 0).all()
 
 

@@ -41,30 +41,30 @@ def heightmap_shape(bounds, pixel_size: float) -> tuple[int, int]:
     return h, w
 
 
-def camera_points(depth: np.ndarray, intrinsics: Mapping[str, float]) -> np.ndarray:
-    """Camera-frame points ``(h, w, 3)`` of a depth image in metres (OpenCV axes)."""
-    h, w = depth.shape
-    u = np.arange(w, dtype=np.float32)
-    v = np.arange(h, dtype=np.float32)
-    z = depth.astype(np.float32, copy=False)
-    x = (u[None, :] - np.float32(intrinsics["cx"])) * (z / np.float32(intrinsics["fx"]))
-    y = (v[:, None] - np.float32(intrinsics["cy"])) * (z / np.float32(intrinsics["fy"]))
-    return np.stack([x, y, z], axis=-1)
+def camera_rays(intrinsics: Mapping[str, float], rotation: np.ndarray) -> tuple[np.ndarray, ...]:
+    """World-frame ray directions ``(dx, dy, dz)``, each ``(h, w)`` float32, scaled so that the point
+    at depth ``z`` of pixel ``(v, u)`` is ``t + z * (dx, dy, dz)[v, u]``."""
+    w, h = int(intrinsics["width"]), int(intrinsics["height"])
+    a = ((np.arange(w, dtype=np.float32) - np.float32(intrinsics["cx"])) / np.float32(intrinsics["fx"]))[None, :]
+    b = ((np.arange(h, dtype=np.float32) - np.float32(intrinsics["cy"])) / np.float32(intrinsics["fy"]))[:, None]
+    r = rotation.astype(np.float32)
+    return tuple(r[i, 0] * a + r[i, 1] * b + r[i, 2] for i in range(3))
 
 
 def world_points(depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics) -> np.ndarray:
-    """World-frame points ``(h*w, 3)`` float32 of a depth image (camera-to-world ``extrinsics``)."""
-    t = np.asarray(extrinsics, dtype=np.float32)
-    pts = camera_points(depth, intrinsics).reshape(-1, 3)
-    return pts @ t[:3, :3].T + t[:3, 3]
+    """World-frame points ``(h, w, 3)`` float32 of a depth image (camera-to-world ``extrinsics``)."""
+    t = np.asarray(extrinsics, dtype=np.float64)
+    z = np.asarray(depth, dtype=np.float32)
+    rays = camera_rays(intrinsics, t[:3, :3])
+    return np.stack([np.float32(t[i, 3]) + z * rays[i] for i in range(3)], axis=-1)
 
 
-def nearest_fill(values: np.ndarray, observed: np.ndarray) -> np.ndarray:
-    """Fill the cells where ``observed`` is False with the value of the nearest observed cell."""
+def nearest_fill(maps: list[np.ndarray], observed: np.ndarray) -> list[np.ndarray]:
+    """Fill the cells where ``observed`` is False with the values of the nearest observed cell."""
     if observed.all() or not observed.any():
-        return values
-    _, (rows, cols) = ndimage.distance_transform_edt(~observed, return_distances=True, return_indices=True)
-    return values[rows, cols]
+        return maps
+    rows, cols = ndimage.distance_transform_edt(~observed, return_distances=False, return_indices=True)
+    return [m[rows, cols] for m in maps]
 
 
 def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics,
@@ -76,31 +76,38 @@ def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float
     Returns ``(color_hm uint8 (H, W, 3), height_hm float32 (H, W))`` with ``(H, W) =
     heightmap_shape(bounds, pixel_size)``; empty cells are filled from the nearest observed cell.
     """
-    depth = np.asarray(depth)
+    depth = np.asarray(depth, dtype=np.float32)
     color = np.asarray(color)
     if depth.ndim != 2 or color.shape != depth.shape + (3,):
         raise UserError(f"color {color.shape} and depth {depth.shape} must be (h,w,3) and (h,w)")
+    if depth.shape != (int(intrinsics["height"]), int(intrinsics["width"])):
+        raise UserError(f"depth {depth.shape[1]}x{depth.shape[0]} disagrees with the intrinsics "
+                        f"{intrinsics['width']}x{intrinsics['height']}")
     b = np.asarray(bounds, dtype=np.float64)
     hh, ww = heightmap_shape(b, pixel_size)
-    pts = world_points(depth, intrinsics, extrinsics)
-    rgb = color.reshape(-1, 3)
-    col = np.floor((pts[:, 0] - b[0, 0]) / pixel_size).astype(np.int64)
-    row = np.floor((pts[:, 1] - b[1, 0]) / pixel_size).astype(np.int64)
-    z = pts[:, 2]
-    d = depth.reshape(-1)
-    keep = ((d > 0) & np.isfinite(d) & (col >= 0) & (col < ww) & (row >= 0) & (row < hh)
-            & (z >= b[2, 0]) & (z <= b[2, 1]))
-    cell = row[keep] * ww + col[keep]
-    zk = (z[keep] - np.float32(b[2, 0])).astype(np.float32)
+    t = np.asarray(extrinsics, dtype=np.float64)
+    dx, dy, dz = camera_rays(intrinsics, t[:3, :3])
+    with np.errstate(invalid="ignore"):
+        x = np.float32(t[0, 3] - b[0, 0]) + depth * dx  # relative to the bounds' lower corner
+        y = np.float32(t[1, 3] - b[1, 0]) + depth * dy
+        z = np.float32(t[2, 3] - b[2, 0]) + depth * dz
+        keep = ((depth > 0) & (x >= 0) & (x < np.float32(b[0, 1] - b[0, 0])) & (y >= 0)
+                & (y < np.float32(b[1, 1] - b[1, 0])) & (z >= 0) & (z <= np.float32(b[2, 1] - b[2, 0])))
+    idx = np.flatnonzero(keep)
+    inv = np.float32(1.0 / pixel_size)
+    col = np.minimum((x.ravel()[idx] * inv).astype(np.intp), ww - 1)  # non-negative: truncation is floor
+    row = np.minimum((y.ravel()[idx] * inv).astype(np.intp), hh - 1)
+    cell = row * ww + col
+    zk = z.ravel()[idx]
     height = np.full(hh * ww, -np.inf, dtype=np.float32)
     np.maximum.at(height, cell, zk)
-    winner = zk >= height[cell]  # the highest point(s) of each cell; ties share the cell, one colour wins
+    winner = np.flatnonzero(zk >= height[cell])  # the highest point(s) of each cell; on a tie one colour wins
     colour = np.zeros((hh * ww, 3), dtype=np.uint8)
-    colour[cell[winner]] = rgb[keep][winner]
-    observed = np.isfinite(height).reshape(hh, ww)
-    height = np.where(np.isfinite(height), height, 0.0).astype(np.float32).reshape(hh, ww)
-    colour = colour.reshape(hh, ww, 3)
-    return nearest_fill(colour, observed), nearest_fill(height, observed)
+    colour[cell[winner]] = color.reshape(-1, 3)[idx[winner]]
+    observed = np.isfinite(height)
+    height[~observed] = 0.0
+    colour, height = nearest_fill([colour.reshape(hh, ww, 3), height.reshape(hh, ww)], observed.reshape(hh, ww))
+    return colour, height
 
 
 def normals_from_height(height: np.ndarray, pixel_size: float) -> np.ndarray:

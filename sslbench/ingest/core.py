@@ -1,0 +1,337 @@
+"""``ingest_logs``: sslbench MCAP logs (or ROS 2 bags) into the dataset store, one episode at a time.
+
+For every complete episode: project its empty-bin frame and each attempt's frame into orthographic
+heightmaps (:mod:`sslbench.ingest.heightmap`), compute normals from the height, map the grasp to its
+pixel (the logged pixel when the log's geometry equals the store's, else ``world_to_pixel`` of the
+grasp point) and its Euler angles, and append the episode to the store.
+
+Idempotent: the store's user attribute ``ingest`` records each log's SHA-256 and the episode ids it
+gave; a log already ingested in full is skipped, and episodes already in the store are never added
+twice. A damaged log gives every complete episode; the lost attempts are reported with the reason.
+Exit code (``IngestReport.exit_code``): 0 when nothing was dropped (or ``allow_partial``), else 1;
+bad input raises :class:`UserError` (the CLI exits 2) before the failing episode is written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from sslbench.errors import UserError
+from sslbench.geometry import world_to_pixel
+from sslbench.ingest.heightmap import heightmap_shape, normals_from_height, project
+from sslbench.ingest.reader import Dropped, RawEpisode, SslbenchLog
+
+ATTR_KEY = "ingest"
+
+
+@dataclass
+class LogResult:
+    """What one log gave: episodes/attempts added, skipped (already in the store), dropped and why."""
+
+    path: str
+    sha256: str
+    episodes_added: int = 0
+    attempts_added: int = 0
+    episodes_skipped: int = 0
+    already_ingested: bool = False
+    dropped: list[Dropped] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def attempts_dropped(self) -> int:
+        return sum(d.attempts for d in self.dropped)
+
+
+@dataclass
+class IngestReport:
+    """The result of :func:`ingest_logs`, one :class:`LogResult` per log."""
+
+    out: Path
+    logs: list[LogResult]
+    allow_partial: bool = False
+
+    @property
+    def episodes_added(self) -> int:
+        return sum(r.episodes_added for r in self.logs)
+
+    @property
+    def attempts_added(self) -> int:
+        return sum(r.attempts_added for r in self.logs)
+
+    @property
+    def attempts_dropped(self) -> int:
+        return sum(r.attempts_dropped for r in self.logs)
+
+    @property
+    def dropped(self) -> list[Dropped]:
+        return [d for r in self.logs for d in r.dropped]
+
+    @property
+    def complete(self) -> bool:
+        """True when no attempt and no episode was lost."""
+        return not self.dropped
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.complete or self.allow_partial else 1
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The store's heightmap geometry: bounds, pixel size and shape ``(H, W)``."""
+
+    bounds: np.ndarray
+    pixel_size: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, bounds, resolution: int | None, log_pixel_size: float) -> "Geometry":
+        b = np.asarray(bounds, dtype=np.float64)
+        if resolution is None:
+            ps = float(log_pixel_size)
+        else:
+            if int(resolution) < 2:
+                raise UserError(f"--resolution must be at least 2, got {resolution}")
+            ps = float(max(b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]) / int(resolution))
+        return cls(b, ps, heightmap_shape(b, ps))
+
+    def same_as(self, bounds, pixel_size: float) -> bool:
+        return bool(np.allclose(self.bounds, np.asarray(bounds, dtype=np.float64), atol=1e-9)
+                    and abs(self.pixel_size - float(pixel_size)) <= 1e-9 * self.pixel_size)
+
+
+def parse_bounds(text: str) -> list[list[float]]:
+    """``"x0,x1,y0,y1,z0,z1"`` -> ``[[x0,x1],[y0,y1],[z0,z1]]`` (metres)."""
+    try:
+        v = [float(s) for s in text.split(",")]
+    except ValueError:
+        raise UserError(f"--bounds must be six numbers x0,x1,y0,y1,z0,z1 (metres), got {text!r}") from None
+    if len(v) != 6 or not (v[0] < v[1] and v[2] < v[3] and v[4] < v[5]):
+        raise UserError(f"--bounds must be six numbers x0,x1,y0,y1,z0,z1 with x0<x1, y0<y1, z0<z1, got {text!r}")
+    return [v[0:2], v[2:4], v[4:6]]
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def project_frame(frame, camera, geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    return project(frame.color, frame.depth, camera.intrinsics, camera.extrinsics, geo.bounds, geo.pixel_size)
+
+
+def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: LogResult):
+    """The store :class:`~sslbench.dataset.Episode` of a raw episode; attempts outside the bounds are dropped."""
+    from sslbench.dataset import Attempt, Episode
+
+    bg_color, bg_height = project_frame(raw.background, log.camera, geo)
+    log_geo_same = geo.same_as(log.meta["bounds"], log.meta["pixel_size"])
+    h, w = geo.shape
+    attempts = []
+    outside = 0
+    for k, ra in enumerate(raw.attempts):
+        color, height = project_frame(ra.frame, log.camera, geo)
+        if ra.pixel is not None and log_geo_same:
+            row, col = ra.pixel
+        else:
+            row, col = (int(v) for v in world_to_pixel(ra.grasp_point[:2], geo.bounds, geo.pixel_size))
+        if not (0 <= row < h and 0 <= col < w):
+            outside += 1
+            continue
+        gt_q = gt_action = None
+        if ra.gt_q is not None and log_geo_same:
+            gt_q, gt_action = ra.gt_q, ra.gt_action
+        elif ra.gt_q is not None and "gt maps dropped" not in " ".join(result.notes):
+            result.notes.append("gt maps dropped: the ingest's bounds/pixel size differ from the log's")
+        extras = dict(ra.extras)
+        extras.setdefault("grasp_point", [float(v) for v in ra.grasp_point])
+        extras.setdefault("time_ns", int(ra.time_ns))
+        attempts.append(Attempt(color=color, height=height, normals=normals_from_height(height, geo.pixel_size),
+                                pixel=(int(row), int(col)), euler=ra.orientation.astype(np.float32),
+                                reward=int(bool(ra.success)), gt_q=gt_q, gt_action=gt_action, extras=extras))
+    if outside:
+        result.dropped.append(Dropped(raw.episode_id, outside, "grasp point outside the heightmap bounds"))
+    seed = -1 if raw.scene_seed is None else int(raw.scene_seed)
+    return Episode(episode_id=raw.episode_id, scene_seed=seed, background_color=bg_color,
+                   background_height=bg_height, attempts=attempts, source_log=source_log)
+
+
+def dataset_meta(log, geo: Geometry):
+    """The store's :class:`~sslbench.dataset.DatasetMeta` made from a log's metadata."""
+    from sslbench.config import validate
+    from sslbench.dataset import DatasetMeta
+
+    m = log.meta
+    source = dict(m.get("source") or {"kind": "robot"})
+    source.setdefault("cell", m.get("cell"))
+    data = {"resolution": list(geo.shape), "bounds": geo.bounds.tolist(), "pixel_size": geo.pixel_size,
+            "camera": log.camera.to_dict(), "source": {k: source.get(k) for k in ("kind", "generator", "cell")},
+            "object_set": list(m.get("object_set") or []), "noise": m.get("noise")}
+    return validate(DatasetMeta, data, where=f"{log.path}: metadata")
+
+
+class _Store:
+    """Opens (or, at the first episode, creates) the store and checks its geometry."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.store = None
+        if out.exists() and (out.is_file() or any(out.iterdir())):
+            from sslbench.dataset import DatasetStore
+
+            self.store = DatasetStore.open(out, mode="a")
+
+    def geometry_for(self, log, resolution: int | None, bounds) -> Geometry:
+        if self.store is not None:
+            meta = self.store.meta
+            geo = Geometry(np.asarray(meta.bounds, dtype=np.float64), float(meta.pixel_size), meta.shape)
+            want = Geometry.of(bounds if bounds is not None else log.meta["bounds"], resolution,
+                               log.meta["pixel_size"])
+            if not (want.same_as(geo.bounds, geo.pixel_size) and want.shape == geo.shape):
+                raise UserError(f"{self.out}: dataset has bounds {geo.bounds.tolist()} at {geo.pixel_size} m "
+                                f"({geo.shape[0]}x{geo.shape[1]}); {log.path} would give {want.bounds.tolist()} "
+                                f"at {want.pixel_size} m ({want.shape[0]}x{want.shape[1]}): pass matching "
+                                "--bounds/--resolution or ingest into a new dataset")
+            return geo
+        return Geometry.of(bounds if bounds is not None else log.meta["bounds"], resolution, log.meta["pixel_size"])
+
+    def ensure(self, log, geo: Geometry):
+        if self.store is None:
+            from sslbench.dataset import DatasetStore
+
+            self.store = DatasetStore.create(self.out, dataset_meta(log, geo))
+        return self.store
+
+
+def _record(store, result: LogResult, episode_ids: list[str], complete: bool) -> None:
+    logs = dict(store.get_attr(ATTR_KEY, {}) or {})
+    entry = dict(logs.get(result.sha256, {}))
+    entry.update({"path": result.path, "episodes": episode_ids, "complete": complete,
+                  "attempts_dropped": result.attempts_dropped})
+    logs[result.sha256] = entry
+    store.set_attr(ATTR_KEY, logs)
+
+
+def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds):
+    if ros2_topics is not None:
+        from sslbench.ingest.ros2 import Ros2Bag
+
+        return Ros2Bag(path, ros2_topics, bounds=bounds)
+    return SslbenchLog(path)
+
+
+def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike,
+                resolution: int | None = 128, bounds=None, allow_partial: bool = False,
+                ros2_topics: dict[str, str] | str | None = None, progress: bool = False) -> IngestReport:
+    """Ingest MCAP logs (``ros2_topics``: ROS 2 bags with that topic mapping) into the store ``out``.
+
+    ``resolution`` is the number of heightmap cells along the longer side of ``bounds`` (None: the
+    log's own pixel size); ``bounds`` (``[[x0,x1],[y0,y1],[z0,z1]]`` or ``"x0,x1,y0,y1,z0,z1"``)
+    overrides the log's. Returns an :class:`IngestReport`; raises :class:`UserError` on bad input.
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise UserError("no log given")
+    for p in paths:
+        if not p.is_file():
+            raise UserError(f"{p}: no such log file")
+    if isinstance(bounds, str):
+        bounds = parse_bounds(bounds)
+    if isinstance(ros2_topics, str):
+        from sslbench.ingest.ros2 import parse_topics
+
+        ros2_topics = parse_topics(ros2_topics)
+    out = Path(out)
+    target = _Store(out)
+    report = IngestReport(out, [], allow_partial)
+    bar = _Bar(progress)
+    with bar:
+        for path in paths:
+            report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, bar))
+    return report
+
+
+def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, bar) -> LogResult:
+    digest = file_sha256(path)
+    result = LogResult(str(path), digest)
+    if target.store is not None:
+        known = (target.store.get_attr(ATTR_KEY, {}) or {}).get(digest)
+        if known and known.get("complete"):
+            result.already_ingested = True
+            result.episodes_skipped = len(known.get("episodes", []))
+            return result
+    log = open_log(path, ros2_topics, bounds)
+    geo = target.geometry_for(log, resolution, bounds)
+    ids: list[str] = []
+    task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())
+    for raw in log.episodes():
+        bar.advance(task, len(raw.attempts))
+        if target.store is not None and target.store.has_episode(raw.episode_id):
+            result.episodes_skipped += 1
+            ids.append(raw.episode_id)
+            continue
+        if not raw.attempts:
+            result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
+            continue
+        ep = to_episode(raw, log, geo, str(path), result)
+        if not ep.attempts:
+            continue
+        store = target.ensure(log, geo)
+        store.append_episode(ep)
+        ids.append(raw.episode_id)
+        result.episodes_added += 1
+        result.attempts_added += len(ep.attempts)
+        _record(store, result, ids, complete=False)
+    result.dropped.extend(log.dropped)
+    result.notes.extend(f"damage at byte {d.offset}: {d.reason}" if d.offset >= 0 else d.reason
+                        for d in log.scan.damage if not any(d.reason in x.reason for x in log.dropped))
+    if target.store is not None:
+        _record(target.store, result, ids, complete=True)
+    return result
+
+
+class _Bar:
+    """A rich progress bar over attempts (silent when ``enabled`` is False)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.progress = None
+
+    def __enter__(self) -> "_Bar":
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                     TextColumn("attempts"), TimeElapsedColumn(), transient=False)
+            self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.progress is not None:
+            self.progress.__exit__(*exc)
+
+    def add(self, name: str, total: int | None):
+        return self.progress.add_task(f"ingest {name}", total=total) if self.progress else None
+
+    def advance(self, task, n: int) -> None:
+        if self.progress is not None:
+            self.progress.advance(task, n)
+
+
+def summary_rows(report: IngestReport) -> Iterable[tuple[str, ...]]:
+    """Rows of the CLI's result table: log, added episodes/attempts, skipped, dropped."""
+    for r in report.logs:
+        state = "already ingested" if r.already_ingested else ("partial" if r.dropped else "ok")
+        yield (Path(r.path).name, str(r.episodes_added), str(r.attempts_added), str(r.episodes_skipped),
+               str(r.attempts_dropped), state)
