@@ -289,9 +289,8 @@ def apply_transform(states: torch.Tensor, pixels: torch.Tensor, actions: torch.T
     the (B, H, W) bool mask of view pixels that come from the original frame."""
     h, w = states.shape[-2:]
     tf = GeoTransform(tf.angle.to(states.device), tf.shift.to(states.device), (h, w))
-    warped, from_frame = warp_map(states, None, tf, mode="bilinear")
-    normals = renormalize(rotate_normals(warped[:, NORMALS], tf.angle))
-    out = torch.cat([warped[:, RGB], normals, warped[:, HEIGHT:]], dim=1)
+    out, from_frame = warp_map(states, None, tf, mode="bilinear")
+    out[:, NORMALS] = renormalize(rotate_normals(out[:, NORMALS], tf.angle))
     new_pixels, inside = map_pixels(pixels, None, tf)
     yaw = wrap_angle(actions[:, 2] + tf.angle.to(actions.dtype))
     new_actions = torch.cat([actions[:, :2], yaw[:, None]], dim=1)
@@ -308,8 +307,7 @@ def _per_sample(v: torch.Tensor) -> torch.Tensor:
 
 def _blend(image: torch.Tensor, degenerate: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     """``factor * image + (1 - factor) * degenerate``, clamped to [0, 1] (PIL's ImageEnhance)."""
-    f = _per_sample(factor)
-    return (f * image + (1 - f) * degenerate).clamp(0.0, 1.0)
+    return torch.lerp(degenerate, image, _per_sample(factor)).clamp(0.0, 1.0)
 
 
 def grayscale(rgb: torch.Tensor) -> torch.Tensor:
@@ -410,19 +408,19 @@ RANDAUGMENT_OPS = ("autocontrast", "brightness", "contrast", "equalize", "poster
 def randaugment(rgb: torch.Tensor, generator: torch.Generator,
                 num_ops: int = RANDAUGMENT_OPS_PER_SAMPLE) -> torch.Tensor:
     """``num_ops`` distinct random ops per sample, each at its own random magnitude, applied in
-    sequence. Batched: each op is computed for the whole batch and selected per sample by mask."""
+    sequence. Batched: each op is computed for the whole batch and each sample picks its own result
+    by index (no host sync; 7 ops on B samples cost less than a per-sample Python loop)."""
     b, device = rgb.shape[0], rgb.device
     n = len(RANDAUGMENT_OPS)
     chosen = torch.rand((b, n), generator=generator, device=generator.device).argsort(dim=1)[:, :num_ops]
     chosen = chosen.to(device)
     magnitude = _uniform((b, num_ops), 0.0, 1.0, generator, device)
     sign = torch.where(_uniform((b, num_ops), 0.0, 1.0, generator, device) < 0.5, -1.0, 1.0)
+    samples = torch.arange(b, device=device)
     out = rgb
     for slot in range(num_ops):
-        current = out
-        for op in range(n):
-            selected = _per_sample(chosen[:, slot] == op)
-            out = torch.where(selected, _randaugment_op(current, op, magnitude[:, slot], sign[:, slot]), out)
+        candidates = torch.stack([_randaugment_op(out, op, magnitude[:, slot], sign[:, slot]) for op in range(n)])
+        out = candidates[chosen[:, slot], samples]  # (B, 3, H, W): each sample's own op
     return out
 
 
@@ -482,10 +480,11 @@ def strong(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, ge
     rgb = randaugment(states[:, RGB], generator)
     tf = sample_transform(b, cfg.strong_rotation_deg, cfg.strong_shift_px, (h, w), generator, states.device)
     view, _ = apply_transform(torch.cat([rgb, states[:, 3:]], dim=1), pixels, actions, tf)
-    s = view.states
+    s = view.states  # a fresh tensor: modified in place
     normals = normal_dropout(s[:, NORMALS], cfg.normal_dropout, generator)
     height = height_noise(s[:, HEIGHT:], cfg.height_noise_m, generator)
-    view.states = torch.cat([s[:, RGB], normals, height], dim=1)
+    s[:, NORMALS] = normals
+    s[:, HEIGHT:] = height
     return view
 
 

@@ -145,7 +145,7 @@ def test_yaw_and_normals_rotate_consistently():
         rz = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
         np.testing.assert_allclose(axis_new, rz @ axis_old, atol=1e-5)
         r, c = view.pixels[i].tolist()
-        # yaw 0 matches the normal exactly; the others just rotate the cup about its own axis
+        # the normal under the grasp pixel rotated by the same angle as the cup axis
         view_normal = view.states[i, 3:6, r, c].double().numpy()
         np.testing.assert_allclose(view_normal, rz @ n, atol=1e-3)
 
@@ -317,6 +317,9 @@ def test_colour_ops_match_pil():
         torch.testing.assert_close(ours(A.autocontrast), ref(ops.autocontrast(img)), atol=1.5 / 255, rtol=0)
         torch.testing.assert_close(ours(A.sharpness, torch.tensor([1.8])), ref(enhance.Sharpness(img).enhance(1.8)),
                                    atol=1.5 / 255, rtol=0)
+    # batched histograms and ranges: the same as one image at a time
+    for fn in (A.equalize, A.autocontrast):
+        torch.testing.assert_close(fn(x), torch.cat([fn(x[0:1]), fn(x[1:2])]))
 
 
 def test_randaugment_uses_different_ops_per_sample():
