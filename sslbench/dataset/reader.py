@@ -42,14 +42,12 @@ def fill_states(store: DatasetStore, indices: np.ndarray, out: np.ndarray) -> No
     for start in range(0, len(indices), BLOCK):
         idx = indices[start:start + BLOCK]
         view = out[start:start + len(idx)]
-        color = store.read_rows("color", idx)
-        np.multiply(color.transpose(0, 3, 1, 2), np.float32(1.0 / 255.0), out=view[:, 0:3])
-        normals = store.read_rows("normals", idx)
+        np.multiply(store.read_rows("color", idx), np.float32(1.0 / 255.0), out=view[:, 0:3])
+        normals = view[:, 3:6]
+        normals[:] = store.read_rows("normals", idx)
         if st.normals == "int8":
-            n = normals.astype(np.float32)
-            n /= np.maximum(np.sqrt(np.einsum("...i,...i->...", n, n)), np.float32(1e-6))[..., None]
-            normals = n
-        view[:, 3:6] = normals.transpose(0, 3, 1, 2)
+            length = np.sqrt(np.einsum("bchw,bchw->bhw", normals, normals))
+            normals /= np.maximum(length, np.float32(1e-6))[:, None]
         height = store.read_rows("height", idx)
         if st.height == "uint16":
             np.multiply(height, np.float32(st.height_step_m), out=view[:, 6])
@@ -77,8 +75,7 @@ def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | No
     gt_q = gt_action = None
     if store.has_gt:
         gt_q = torch.from_numpy(np.ascontiguousarray(store.read_rows("gt_q", indices), dtype=np.float32))
-        gt_action = torch.from_numpy(np.ascontiguousarray(
-            store.read_rows("gt_action", indices).transpose(0, 3, 1, 2), dtype=np.float32))
+        gt_action = torch.from_numpy(np.ascontiguousarray(store.read_rows("gt_action", indices), dtype=np.float32))
     pixel = store.column("pixel")
     euler = store.column("euler")
     reward = store.column("reward")

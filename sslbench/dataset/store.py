@@ -3,10 +3,10 @@
 Layout (see datasets/README.md)::
 
     DATA/zarr.json                 group attributes: "sslbench" {meta, committed, splits}, "user" {...}
-    DATA/attempts/{color,height,normals,gt_q,gt_action}   (N, H, W[, 3]), one chunk per attempt
+    DATA/attempts/{color,normals,gt_action} (N, 3, H, W) and {height,gt_q} (N, H, W), one chunk per attempt
     DATA/attempts/{pixel,euler,reward,episode,step,extras} (N[, k]), chunks of 1024 attempts
     DATA/episodes/{id,scene_seed,source_log,first,count}   (E,)
-    DATA/episodes/{background_color,background_height}     (E, H, W[, 3]), one chunk per episode
+    DATA/episodes/background_color (E, 3, H, W), background_height (E, H, W), one chunk per episode
     DATA/splits/<name>/{indices,neg_image,neg_pixels,neg_actions}
 
 Crash safety: zarr's local store replaces every file atomically, and ``append_episode`` writes the
@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -140,9 +141,9 @@ class DatasetStore:
         h, w = meta.shape
         st = meta.storage
         a = group.create_group("attempts")
-        _create_array(a, "color", (h, w, 3), "uint8", 1, st.zstd_level)
+        _create_array(a, "color", (3, h, w), "uint8", 1, st.zstd_level)
         _create_array(a, "height", (h, w), height_dtype(st), 1, st.zstd_level)
-        _create_array(a, "normals", (h, w, 3), normals_dtype(st), 1, st.zstd_level)
+        _create_array(a, "normals", (3, h, w), normals_dtype(st), 1, st.zstd_level)
         _create_array(a, "pixel", (2,), "int32", SMALL_CHUNK, st.zstd_level)
         _create_array(a, "euler", (3,), "float32", SMALL_CHUNK, st.zstd_level)
         _create_array(a, "reward", (), "uint8", SMALL_CHUNK, st.zstd_level)
@@ -155,7 +156,7 @@ class DatasetStore:
         _create_array(e, "source_log", (), str, SMALL_CHUNK, st.zstd_level)
         _create_array(e, "first", (), "int64", SMALL_CHUNK, st.zstd_level)
         _create_array(e, "count", (), "int32", SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "background_color", (h, w, 3), "uint8", 1, st.zstd_level)
+        _create_array(e, "background_color", (3, h, w), "uint8", 1, st.zstd_level)
         _create_array(e, "background_height", (h, w), height_dtype(st), 1, st.zstd_level)
         group.create_group("splits")
         info = {"meta": meta.model_dump(mode="json"), "committed": {"attempts": 0, "episodes": 0}, "splits": {}}
@@ -279,9 +280,9 @@ class DatasetStore:
         n1 = n0 + k
         a = self._attempts
         columns = {
-            "color": color,
+            "color": color.transpose(0, 3, 1, 2),
             "height": encode_height(height, st),
-            "normals": encode_normals(normals, st),
+            "normals": encode_normals(normals, st).transpose(0, 3, 1, 2),
             "pixel": pixel.astype(np.int32),
             "euler": euler,
             "reward": reward.astype(np.uint8),
@@ -291,7 +292,7 @@ class DatasetStore:
         }
         if gt_q is not None:
             columns["gt_q"] = gt_q
-            columns["gt_action"] = gt_action
+            columns["gt_action"] = gt_action.transpose(0, 3, 1, 2)
         self._ensure_gt_arrays(gt_q is not None)
         for name, values in columns.items():
             _grow(a[name], n1)
@@ -302,7 +303,7 @@ class DatasetStore:
             "source_log": np.array([ep.source_log or ""], dtype=object),
             "first": np.array([n0], dtype=np.int64),
             "count": np.array([k], dtype=np.int32),
-            "background_color": ep.background_color[None],
+            "background_color": ep.background_color.transpose(2, 0, 1)[None],
             "background_height": encode_height(np.asarray(ep.background_height, np.float32), st)[None],
         }
         for name, values in episode_columns.items():
@@ -334,7 +335,7 @@ class DatasetStore:
         h, w = self.shape
         level = self.meta.storage.zstd_level
         self._attempts.create("gt_q", (h, w), "float32", 1, level)
-        self._attempts.create("gt_action", (h, w, 3), "float32", 1, level)
+        self._attempts.create("gt_action", (3, h, w), "float32", 1, level)
 
     # ----------------------------------------------------------------- reading
     def _check_index(self, i: int) -> int:
@@ -348,14 +349,14 @@ class DatasetStore:
         i = self._check_index(i)
         a, st = self._attempts, self.meta.storage
         return Attempt(
-            color=np.asarray(a["color"][i]),
+            color=np.ascontiguousarray(np.asarray(a["color"][i]).transpose(1, 2, 0)),
             height=decode_height(np.asarray(a["height"][i]), st),
-            normals=decode_normals(np.asarray(a["normals"][i]), st),
+            normals=np.ascontiguousarray(decode_normals(np.asarray(a["normals"][i]).transpose(1, 2, 0), st)),
             pixel=tuple(int(v) for v in a["pixel"][i]),
             euler=np.asarray(a["euler"][i], dtype=np.float32),
             reward=int(a["reward"][i]),
             gt_q=np.asarray(a["gt_q"][i]) if self.has_gt else None,
-            gt_action=np.asarray(a["gt_action"][i]) if self.has_gt else None,
+            gt_action=np.ascontiguousarray(np.asarray(a["gt_action"][i]).transpose(1, 2, 0)) if self.has_gt else None,
             extras=json.loads(str(a["extras"][i])),
         )
 
@@ -376,7 +377,7 @@ class DatasetStore:
     def background(self, e: int) -> tuple[np.ndarray, np.ndarray]:
         """Episode ``e``'s empty-bin (color uint8 (H,W,3), height float32 (H,W))."""
         ep = self._episodes
-        return np.asarray(ep["background_color"][e]), decode_height(np.asarray(ep["background_height"][e]),
+        return np.ascontiguousarray(np.asarray(ep["background_color"][e]).transpose(1, 2, 0)), decode_height(np.asarray(ep["background_height"][e]),
                                                                     self.meta.storage)
 
     def column(self, name: str, group: str = "attempts") -> np.ndarray:
@@ -391,6 +392,9 @@ class DatasetStore:
         idx = np.asarray(indices, dtype=np.int64)
         if idx.size == 0:
             return np.zeros((0, *arr.shape[1:]), dtype=arr.dtype)
+        direct = direct_chunk_reader(arr)
+        if direct is not None:
+            return direct(idx)
         order = np.argsort(idx, kind="stable")
         sorted_idx = idx[order]
         lo, hi = int(sorted_idx[0]), int(sorted_idx[-1]) + 1
@@ -406,8 +410,9 @@ class DatasetStore:
     def read_maps(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Decoded (color uint8 (N,H,W,3), height float32 (N,H,W), normals float32 (N,H,W,3))."""
         st = self.meta.storage
-        return (self.read_rows("color", indices), decode_height(self.read_rows("height", indices), st),
-                decode_normals(self.read_rows("normals", indices), st))
+        color = self.read_rows("color", indices).transpose(0, 2, 3, 1)
+        normals = decode_normals(self.read_rows("normals", indices).transpose(0, 2, 3, 1), st)
+        return color, decode_height(self.read_rows("height", indices), st), normals
 
     # ----------------------------------------------------------------- splits
     def write_split(self, name: str, indices: np.ndarray, info: dict, neg_image: np.ndarray | None = None,
@@ -501,6 +506,48 @@ class _ArrayCache:
     def create(self, name: str, tail: tuple[int, ...], dtype, chunk_rows: int, level: int):
         self._open[name] = _create_array(self.group, name, tail, dtype, chunk_rows, level)
         return self._open[name]
+
+
+def direct_chunk_reader(arr):
+    """A fast reader of whole rows for arrays chunked one row per chunk on a local store, or None.
+
+    zarr's codec pipeline costs about 0.3 ms per chunk in Python; a 900-attempt split has 2700 map
+    chunks. This reads the chunk files named by the zarr v3 spec's default key encoding and decodes
+    the Blosc frames directly. Any other layout (or codec) returns None and zarr is used instead.
+    """
+    from zarr.codecs import BloscCodec, BytesCodec
+    from zarr.storage import LocalStore
+
+    meta = arr.metadata
+    store = arr.store_path.store
+    codecs = getattr(meta, "codecs", ())
+    if (not isinstance(store, LocalStore) or len(codecs) != 2 or not isinstance(codecs[0], BytesCodec)
+            or not isinstance(codecs[1], BloscCodec) or meta.chunks != (1, *arr.shape[1:])
+            or getattr(meta.chunk_key_encoding, "separator", None) != "/"
+            or getattr(meta.chunk_key_encoding, "name", "default") != "default"):
+        return None
+    dtype = np.dtype(arr.dtype)
+    if dtype.itemsize > 1 and (codecs[0].endian is None or codecs[0].endian.value != sys.byteorder):
+        return None
+    import numcodecs.blosc
+
+    root = Path(store.root) / arr.store_path.path
+    tail = arr.shape[1:]
+    zeros = "/".join("0" for _ in tail)
+    fill = np.asarray(meta.fill_value, dtype=dtype)
+
+    def read(indices: np.ndarray) -> np.ndarray:
+        out = np.empty((len(indices), *tail), dtype=dtype)
+        for j, i in enumerate(indices):
+            try:
+                raw = (root / "c" / str(int(i)) / zeros).read_bytes()
+            except FileNotFoundError:  # zarr skips chunks that equal the fill value
+                out[j] = fill
+                continue
+            out[j] = np.frombuffer(numcodecs.blosc.decompress(raw), dtype=dtype).reshape(tail)
+        return out
+
+    return read
 
 
 def _as_bytes(values: np.ndarray) -> bytes:
