@@ -431,3 +431,27 @@ def test_speed_at_128_batch_4():
             fn(states, pixels, actions, g, cfg)
             best = min(best, time.perf_counter() - t0)
         assert best < limit, f"{fn.__name__}: {best * 1e3:.1f} ms"
+
+
+@pytest.mark.parametrize("size", [(64, 64), (48, 80), (81, 40)])
+def test_image_and_pixel_maps_agree_on_any_aspect(size):
+    """A lone bright pixel is carried by warp_map to where map_pixels sends its coordinates."""
+    h, w = size
+    pixels = torch.tensor([[h // 2 - 6, w // 2 + 5], [h // 2 + 8, w // 2 - 3], [h // 2, w // 2 - 7],
+                           [h // 2 - 9, w // 2 + 6]])  # within 11 px of the centre: inside for any angle
+    maps = torch.zeros(4, 1, h, w)
+    maps[torch.arange(4), 0, pixels[:, 0], pixels[:, 1]] = 1.0
+    angle = torch.tensor([math.radians(v) for v in (0.0, 37.0, -121.0, 180.0)])
+    t = A.GeoTransform(angle, torch.tensor([[2.0, -3.0], [-4.0, 1.0], [0.4, 0.4], [6.0, 5.0]]), (h, w))
+    moved, inside = A.map_pixels(pixels, None, t)
+    assert bool(inside.all())
+    bright, _ = A.warp_map(maps, None, t, "bilinear")
+    peak = bright.flatten(1).argmax(dim=1)
+    found = torch.stack([peak // w, peak % w], dim=1)
+    assert float((found - moved).abs().max()) <= 1
+    # back to the original frame: the same pixel
+    back, inside_back = A.map_pixels(moved, t, None)
+    assert bool(inside_back.all()) and float((back - pixels).abs().max()) <= 1
+    # the composed warps of a constant map are 1 exactly where valid says so (away from the edges)
+    ones, valid = A.warp_map(torch.ones(4, 1, h, w), None, t, "nearest")
+    assert torch.equal(ones[:, 0] > 0.5, valid)
