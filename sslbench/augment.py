@@ -36,7 +36,18 @@ height noise in ``[-height_noise_m / 2, +height_noise_m / 2]`` (a range of ``hei
 paper's "5 mm range") on every pixel and a per-pixel zero-out of all three normal components with
 probability ``normal_dropout``. Noise comes after the geometry so that bilinear resampling does not
 blur it. Weak pipeline: mild colour jitter (brightness, contrast, saturation factors uniform in
-``1 +- 0.2``), then geometry.
+``1 +- 0.2``), then geometry. RandAugment's ranges follow torchvision: brightness/contrast/sharpness
+factor ``1 +- 0.9 m``, posterize 8..4 bits, solarize threshold ``1 - m``; AutoContrast and Equalize
+have no magnitude. Equalize uses PIL's lookup table on 256 levels (tested against PIL).
+
+The matching operation
+----------------------
+:func:`warp_map` resamples a per-pixel map between any two frames (``None`` = original) through one
+composed affine map; :func:`map_pixels` does the same for pixel coordinates, so a map and a pixel
+always move together. :func:`apply_transform` applies a given transform to a state (tests, replays).
+
+Cost (1 thread, batch 4, 128x128, shared CPU): weak ~3.5 ms, strong ~13 ms, one warp_map ~1 ms;
+a ConvSAC training step there takes over a second.
 """
 
 from __future__ import annotations
