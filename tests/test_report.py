@@ -175,6 +175,8 @@ def test_latex_structure(rendered):
               r"\,(n=2)", r"\begin{tabular}{lccrr}"):
         assert s in tex, s
     assert all(ord(ch) < 128 for ch in tex)  # pdflatex-safe
+    comp = (out / "paper_comparison.tex").read_text()  # long: breaks across pages
+    assert r"\begin{longtable}" in comp and r"\endhead" in comp and "0.06 $\\pm$ 0.01" in comp
     doc = (out / "report.tex").read_text()
     assert r"\usepackage{booktabs}" in doc and r"\input{table1}" in doc and r"\input{findings}" in doc
     body_rows = [ln for ln in tex.splitlines() if ln.endswith(r"\\")]

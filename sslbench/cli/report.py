@@ -18,6 +18,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Regenerate the paper's Table I (and Table II for online runs), figures and provenance from runs."""
         from rich.console import Console  # noqa: PLC0415
+        from rich.text import Text  # noqa: PLC0415
 
         from sslbench.report.core import build_report, parse_formats, provenance_lines, save_report  # noqa: PLC0415
         from sslbench.report.render import to_rich  # noqa: PLC0415
@@ -30,12 +31,12 @@ def register(app: typer.Typer) -> None:
             t = rep.table(name)
             if t is not None:
                 console.print(to_rich(t))
-        mark = {"reproduced": "[green]reproduced[/green]", "not reproduced": "[red]not reproduced[/red]",
-                "not checked": "[yellow]not checked[/yellow]"}
+        style = {"reproduced": "green", "not reproduced": "red", "not checked": "yellow"}
         for f in rep.findings:
-            console.print(f"Finding {f.number}: {mark[f.status]}: {f.claim} {f.detail}", highlight=False)
+            console.print(Text.assemble(f"Finding {f.number}: ", (f.status, f"bold {style[f.status]}"),
+                                        f": {f.claim} {f.detail}"))
         if rep.spearman is not None:
             console.print(f"Spearman rank correlation with the paper's Table I: {rep.spearman:.2f}")
         for k, v in provenance_lines(rep.provenance):
-            console.print(f"[dim]{k}:[/dim] {v}", highlight=False, markup=True)
+            console.print(Text.assemble((f"{k}: ", "dim"), v))
         console.print(f"Wrote {len(written)} files to {out}")

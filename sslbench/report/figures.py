@@ -113,6 +113,9 @@ def mse_figure(curves: dict, factor: str, all_keys: list[CellKey]):
         x, m, s, n = curves[k]
         _band(ax, x, m, s, color=METHOD_COLOR["on"], linestyle=ON_STYLES[i % len(ON_STYLES)], linewidth=1.6,
               label=f"{label(k)} (n={n})")
+    from matplotlib.ticker import MaxNLocator  # noqa: PLC0415
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("epoch")
     ax.set_ylabel("eval MSE (x 1e-3)")
     title = "Contextual vs non-contextual" if factor == "contextual" else "Soft vs hard weighting"
@@ -131,7 +134,7 @@ def online_figure(curves: dict):
     styles = ["-", "--", "-.", ":"]
     for i, k in enumerate(sorted(curves, key=sort_key)):
         x, m, s, n = curves[k]
-        extra = (" S" if k.soft else "") + (" C" if k.contextual else "")
+        extra = "" if k.method == "on" else f" S={'Y' if k.soft else 'N'} C={'Y' if k.contextual else 'N'}"
         _band(ax, x, m, s, color=METHOD_COLOR.get(k.method), linestyle=styles[i % len(styles)], linewidth=1.8,
               label=f"{label(k)}{extra} (n={n})")
     ax.set_xlabel("grasp attempts (online steps)")

@@ -101,7 +101,8 @@ def match(cells: pd.DataFrame) -> pd.DataFrame:
             "paper_train_size": k.train_size, "measured_train_size": m["key"].train_size,
             "paper_mse_e3_mean": p["mse_e3_mean"], "paper_mse_e3_std": p["mse_e3_std"],
             "mse_e3_mean": m["mse_e3_mean"], "mse_e3_std": m["mse_e3_std"],
-            "n_values": m["n_values"], "n_expected": m["n_expected"], "n_diverged": m["n_diverged"],
+            "n_values": m["n_values"], "n_expected": m["n_expected"], "n_runs": m["n_runs"],
+            "n_diverged": m["n_diverged"],
             "key": m["key"],
         })
     df = pd.DataFrame(out)
@@ -137,10 +138,10 @@ def comparison_table(matched: pd.DataFrame, rho: float | None) -> Table | None:
         if r["n_values"] < r["n_expected"]:
             measured.n_note = f"n={r['n_values']}"
         if r["n_diverged"]:
-            measured.diverged = str(r["n_diverged"])
+            measured.diverged = f"{r['n_diverged']}/{r['n_runs']}"
         rank = "" if pd.isna(r["measured_rank"]) else f"{r['paper_rank']:g} / {r['measured_rank']:g}"
         rows.append([Cell(r["cell"]), Cell(yn(k, "soft")), Cell(yn(k, "contextual")), Cell(r["topk"]),
-                     Cell(mean_std_text(r["paper_mse_e3_mean"], r["paper_mse_e3_std"])), measured, Cell(rank)])
+                     Cell(f"{r['paper_mse_e3_mean']:g} ± {r['paper_mse_e3_std']:g}"), measured, Cell(rank)])
     n = int(matched["mse_e3_mean"].notna().sum())
     rho_text = "n/a (fewer than 3 matched cells or no spread)" if rho is None else f"{rho:.2f}"
     caption = (f"The paper's Table I (x 1e-3, a physical setup) beside this grid's, cell by cell; ranks are ascending "
@@ -148,7 +149,7 @@ def comparison_table(matched: pd.DataFrame, rho: float | None) -> Table | None:
                "The absolute values are not comparable across setups; the ranks are.")
     return Table("paper_comparison", "Side by side with the paper (Table I)",
                  ["Cell", "S", "C", "top-k", "Paper", "Measured", "Rank paper / measured"],
-                 rows, caption, "lcccrrc", breaks)
+                 rows, caption, "lcccrrc", breaks, long=True)
 
 
 # ---------------------------------------------------------------------------------------------- findings
@@ -229,7 +230,7 @@ def finding_soft_contextual_best(cells: pd.DataFrame) -> Finding:
         return Finding(3, claim, "not checked",
                        f"needs Full-column cells with soft+contextual ({len(sc)}) and without ({len(other)})")
     b_sc, b_o = sc.loc[sc["mse_e3_mean"].idxmin()], other.loc[other["mse_e3_mean"].idxmin()]
-    detail = (f"best soft+contextual: {label(b_sc['key'])} {_fmt(b_sc['mse_e3_mean'])}; best other: "
+    detail = (f"best soft + contextual: {label(b_sc['key'])} {_fmt(b_sc['mse_e3_mean'])}; best other: "
               f"{label(b_o['key'])} S={yn(b_o['key'], 'soft')} C={yn(b_o['key'], 'contextual')} "
               f"{_fmt(b_o['mse_e3_mean'])} (x 1e-3)")
     return Finding(3, claim, "reproduced" if b_sc["mse_e3_mean"] <= b_o["mse_e3_mean"] else "not reproduced", detail)

@@ -29,6 +29,7 @@ class Table:
     align: str  # one letter per column: l, c, r
     breaks: set[int] = field(default_factory=set)  # a rule before these row indices
     notes: list[str] = field(default_factory=list)  # printed under the table
+    long: bool = False  # LaTeX: a longtable that breaks across pages instead of a floating table
 
 
 def fmt_value(v: float, decimals: int) -> str:
@@ -86,7 +87,8 @@ def to_markdown(t: Table, heading: bool = True) -> str:
 # ------------------------------------------------------------------------------------------------ LaTeX
 
 _TEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-                "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+                "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+                "<": r"$<$", ">": r"$>$", "|": r"$|$"}
 _TEX_SYMBOLS = {"±": r"$\pm$", "→": r"$\rightarrow$", "×": r"$\times$", "τ": r"$\tau$", "ρ": r"$\rho$",
                 "≤": r"$\leq$", "≥": r"$\geq$", "—": "---", "–": "--", "†": r"$^\dagger$", "‡": r"$^\ddagger$",
                 "✓": "yes", "✗": "no", "⁻": "-", "³": "3"}
@@ -120,7 +122,9 @@ def tex_cell(c: Cell) -> str:
 
 
 def to_latex(t: Table) -> str:
-    """A ``table`` environment with booktabs rules; needs only the booktabs package."""
+    """A ``table`` environment with booktabs rules (needs booktabs; a long table needs longtable too)."""
+    if t.long:
+        return _to_longtable(t)
     lines = [
         r"\begin{table}[htbp]",
         r"\centering",
@@ -144,6 +148,24 @@ def to_latex(t: Table) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _to_longtable(t: Table) -> str:
+    head = " & ".join(rf"\textbf{{{tex_escape(h)}}}" for h in t.header) + r" \\"
+    lines = [
+        r"{\small",
+        rf"\begin{{longtable}}{{{t.align}}}",
+        rf"\caption{{{tex_escape(t.caption)}}}\label{{tab:{t.name}}} \\",
+        r"\toprule", head, r"\midrule", r"\endfirsthead",
+        r"\toprule", head, r"\midrule", r"\endhead",
+        r"\bottomrule", r"\endlastfoot",
+    ]
+    for i, row in enumerate(t.rows):
+        if i in t.breaks and i > 0:
+            lines.append(r"\midrule")
+        lines.append(" & ".join(tex_cell(c) for c in row) + r" \\")
+    lines += [r"\end{longtable}", r"}"]
+    return "\n".join(lines) + "\n"
+
+
 def latex_document(title: str, preamble_text: list[str], inputs: list[str]) -> str:
     """A standalone driver that compiles with pdflatex and \\input{}s the table files."""
     body = [tex_escape(p) + r"\par\medskip" for p in preamble_text]
@@ -151,7 +173,7 @@ def latex_document(title: str, preamble_text: list[str], inputs: list[str]) -> s
         r"\documentclass[10pt]{article}",
         r"\usepackage[margin=1.5cm,a4paper]{geometry}",
         r"\usepackage{booktabs}",
-        r"\usepackage[T1]{fontenc}",
+        r"\usepackage{longtable}",
         r"\begin{document}",
         rf"\section*{{{tex_escape(title)}}}",
         *body,
