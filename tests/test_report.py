@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -236,28 +234,36 @@ def test_user_errors_write_nothing(tmp_path):
     assert not out.exists()
 
 
-def test_runner_recipe_expansion(tmp_path, monkeypatch):
-    """When sslbench.runner.recipe can expand the recipe, the expected seeds come per cell from it."""
-    fake = types.ModuleType("sslbench.runner.recipe")
-    fake.load_recipe = lambda path: {"path": str(path)}
-    fake.expand = lambda recipe: [{"ssl": s, "seed": seed, "train_size": 500}
-                                  for s in (ssl(), _sc(True, True), _sc(False, False)) for seed in range(3)]
-    pkg = types.ModuleType("sslbench.runner")
-    pkg.recipe = fake
-    monkeypatch.setitem(sys.modules, "sslbench.runner", pkg)
-    monkeypatch.setitem(sys.modules, "sslbench.runner.recipe", fake)
+def test_runner_recipe_expansion(tmp_path):
+    """With the runner's recipe module, the expected seeds come per cell from the expanded grid."""
+    pytest.importorskip("sslbench.runner.recipe")
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(
+        "dataset: {path: data/x, train_size: 500, eval_size: 10}\n"
+        "train: {epochs: 4}\n"
+        "grid:\n"
+        "  axes: {seed: [0, 1, 2], train_size: [500]}\n"
+        "  blocks:\n"
+        "    - {name: 'on', axes: {variant: ['on']}}\n"
+        "    - {name: fl, axes: {variant: [flexmatch], tau_lb: [0.9], soft: [true, false], contextual: [true, false],"
+        " topk: [full]}}\n"
+        "  exclude: [{soft: [true], contextual: [false]}, {soft: [false], contextual: [true]}]\n")
     runs = tmp_path / "runs"
     for seed in range(3):
         make_run(runs, f"on-s{seed}", ssl(), seed, 0.4e-3)
     make_run(runs, "fl-s0", _sc(True, True), 0, 0.2e-3)
-    recipe = tmp_path / "r.yaml"
-    recipe.write_text("anything: 1\n")
     rep = build_report(runs, recipe, figures=False)
-    assert rep.provenance["runs_expected"] == 9 and rep.provenance["runs_found"] == 4
     assert rep.provenance["recipe_read_as"] == "runner"
+    assert rep.provenance["runs_expected"] == 9 and rep.provenance["runs_found"] == 4
+    assert len(rep.provenance["recipe_hash"]) == 12
     rows = {r[0].text + r[1].text + r[2].text: r[-1] for r in rep.table("table1").rows}
     assert rows["ON 500"].n_note is None and rows["FL L0.9YY"].n_note == "n=1"
     assert rows["FL L0.9NN"].text == "—" and rows["FL L0.9NN"].n_note == "n=0"  # expected, never run
+    # a recipe the runner's schema rejects (an online recipe, say) is still hashed and its seeds counted
+    other = tmp_path / "online.yaml"
+    other.write_text("variants: [on]\nseeds: [0, 1, 2]\n")
+    rep = build_report(runs, other, figures=False)
+    assert rep.provenance["recipe_read_as"].startswith("yaml") and rep.provenance["runs_expected"] == 6
 
 
 def test_cli_command(tmp_path):

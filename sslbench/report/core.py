@@ -122,6 +122,7 @@ def provenance(runs: RunSet, recipe: RecipeInfo | None, n_expected: int, expecte
         "runs_dir": str(runs.runs_dir),
         "recipe": recipe.path if recipe else None,
         "recipe_sha256": recipe.sha256 if recipe else None,
+        "recipe_hash": recipe.runner_hash if recipe else None,
         "recipe_hash_in_runs": _distinct(r.run_info.get("recipe_hash") for r in runs.runs),
         "recipe_read_as": recipe.source if recipe else None,
         "dataset_fingerprint": _dataset_fingerprints(runs),
@@ -145,7 +146,9 @@ def provenance(runs: RunSet, recipe: RecipeInfo | None, n_expected: int, expecte
 
 
 def provenance_lines(p: dict) -> list[tuple[str, str]]:
-    recipe = "none given" if not p["recipe"] else f"{p['recipe']} (sha256 {p['recipe_sha256'][:16]})"
+    recipe = "none given" if not p["recipe"] else f"{p['recipe']} (file sha256 {p['recipe_sha256'][:16]}"
+    if p["recipe"]:
+        recipe += f", recipe hash {p['recipe_hash']})" if p.get("recipe_hash") else ")"
     if p["recipe_hash_in_runs"]:
         recipe += f"; recipe hash recorded by the runs: {', '.join(p['recipe_hash_in_runs'])}"
     found = (f"{p['runs_found']} of {p['runs_expected']} expected ({p['expected_from']}); "

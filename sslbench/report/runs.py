@@ -211,6 +211,7 @@ class RecipeInfo:
     seeds: int | None  # seeds per cell the recipe names
     expected: dict[CellKey, int] | None  # seeds per cell, when the runner could expand the recipe
     expected_online: dict[CellKey, int] | None = None
+    runner_hash: str | None = None  # the runner's hash of the validated recipe (what run.json records)
 
 
 def _find_seeds(obj: Any) -> int | None:
@@ -236,52 +237,29 @@ def _find_seeds(obj: Any) -> int | None:
     return None
 
 
-def _as_dict(obj: Any) -> dict | None:
-    for attr in ("config", "train", "cfg", "resolved"):
-        inner = getattr(obj, attr, None)
-        if inner is not None and not callable(inner):
-            obj = inner
-            break
-    if hasattr(obj, "model_dump"):
-        obj = obj.model_dump(mode="json")
-    if isinstance(obj, dict):
-        if "ssl" in obj:
-            return obj
-        for attr in ("config", "train"):
-            if isinstance(obj.get(attr), dict) and "ssl" in obj[attr]:
-                return obj[attr]
-    return None
+def _expand_with_runner(path: Path) -> tuple[list[dict], str | None] | None:
+    """The resolved configs of a recipe's runs and the runner's recipe hash, via ``sslbench.runner.recipe``.
 
-
-def _expand_with_runner(path: Path) -> list[dict] | None:
-    """Expand the recipe with the runner's schema when that module exists; None when it cannot."""
+    None when that module (another stage) is absent or has another API; the recipe is then read as plain YAML.
+    """
     try:
-        from sslbench.runner import recipe as recipe_mod  # noqa: PLC0415
+        from sslbench.runner import recipe as mod  # noqa: PLC0415
     except ImportError:
         return None
-    loader = next((getattr(recipe_mod, n) for n in ("load_recipe", "load", "read_recipe") if hasattr(recipe_mod, n)), None)
-    if loader is None:
+    if not all(hasattr(mod, n) for n in ("load_recipe", "expand", "base_config", "apply_point")):
         return None
-    recipe = loader(path)  # a UserError (an invalid recipe) goes to the user
-    items = None
-    for name in ("expand", "expand_recipe", "expand_runs", "plan_runs"):
-        fn = getattr(recipe_mod, name, None)
-        if callable(fn):
-            items = fn(recipe)
-            break
-        meth = getattr(recipe, name, None)
-        if callable(meth):
-            items = meth()
-            break
-    if items is None:
-        meth = getattr(recipe, "runs", None)
-        items = meth() if callable(meth) else None
-    if items is None:
-        return None
-    configs = [_as_dict(it) for it in items]
-    if not configs or any(c is None for c in configs):
-        return None
-    return configs
+    recipe = mod.load_recipe(path)  # a UserError (an invalid recipe) goes to the user
+    base = mod.base_config(recipe)
+    configs = [mod.apply_point(base, p.values) for p in mod.expand(recipe)]
+    full = mod.split_train_size(recipe, configs) if hasattr(mod, "split_train_size") and configs else None
+    dumps = []
+    for c in configs:
+        d = c.model_dump(mode="json")
+        if d.get("train_size") is None:
+            d["train_size"] = full  # a run without train_size trains on the whole train split
+        dumps.append(d)
+    rhash = mod.recipe_hash(recipe) if hasattr(mod, "recipe_hash") else None
+    return dumps, rhash
 
 
 def read_recipe(path: str | os.PathLike) -> RecipeInfo:
@@ -298,13 +276,14 @@ def read_recipe(path: str | os.PathLike) -> RecipeInfo:
         raise UserError(f"recipe {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
     sha = hashlib.sha256(raw).hexdigest()
     try:
-        configs = _expand_with_runner(p)
-    except UserError:
-        raise
+        expanded = _expand_with_runner(p)
+    except UserError as exc:  # not a grid recipe (an online recipe, say): still its hash and seeds
+        return RecipeInfo(str(p), sha, f"yaml (not a grid recipe: {exc})", _find_seeds(data), None)
     except Exception:  # noqa: BLE001 - another stage's API we only adapt to; plain YAML is the fallback
-        configs = None
-    if configs is None:
+        expanded = None
+    if expanded is None:
         return RecipeInfo(str(p), sha, "yaml", _find_seeds(data), None)
+    configs, rhash = expanded
     offline: dict[CellKey, set] = {}
     online: dict[CellKey, set] = {}
     for cfg in configs:
@@ -314,7 +293,7 @@ def read_recipe(path: str | os.PathLike) -> RecipeInfo:
     seeds = Counter(len(s) for s in [*offline.values(), *online.values()]).most_common(1)
     return RecipeInfo(
         str(p), sha, "runner", seeds[0][0] if seeds else None,
-        {k: len(s) for k, s in offline.items()}, {k: len(s) for k, s in online.items()},
+        {k: len(s) for k, s in offline.items()}, {k: len(s) for k, s in online.items()}, rhash,
     )
 
 
