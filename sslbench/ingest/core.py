@@ -294,8 +294,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, bar
         result.attempts_added += len(ep.attempts)
         _record(store, result, ids, complete=False)
     result.dropped.extend(log.dropped)
-    result.notes.extend(f"damage at byte {d.offset}: {d.reason}" if d.offset >= 0 else d.reason
-                        for d in log.scan.damage if not any(d.reason in x.reason for x in log.dropped))
+    result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
         _record(target.store, result, ids, complete=True)
     return result

@@ -1,13 +1,18 @@
 """Sequential, damage-tolerant reading of an MCAP file (complete, truncated or partly corrupt).
 
-The file is read front to back without its summary, so a log whose writer was killed (no summary, a
-cut-off last chunk) still yields every message before the damage. A chunk that fails to decompress or
-fails its CRC is skipped and reported; reading resumes at the next record. A cut-off or garbled record
-frame ends the scan and is reported as the damage at that byte offset.
+The file is read front to back, record by record (opcode, length, body), without its summary, so a log
+whose writer was killed (no summary, a cut-off last chunk) still yields every message before the
+damage. A chunk that fails to decompress, fails its CRC or does not parse is skipped and reported;
+reading resumes at the next record. A record cut off by the end of the file ends the scan.
+
+Each :class:`Damage` says whether message data was lost (``lost``): a cut-off or unreadable chunk or
+message loses data; a cut-off index or summary record (a writer killed between episodes) does not.
 """
 
 from __future__ import annotations
 
+import io
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -15,19 +20,22 @@ from typing import Iterator
 from sslbench.errors import UserError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_METADATA, OP_DATA_END = 0x0C, 0x0F
 
 
 @dataclass
 class Damage:
-    """Where and why reading stopped or skipped data."""
+    """Where and why reading stopped or skipped data; ``lost``: message data was lost there."""
 
     offset: int
     reason: str
+    lost: bool = True
 
 
 @dataclass
 class ScannedMessage:
-    """One message with its channel topic, schema name/encoding and the message record."""
+    """One message with its channel topic, schema name/encoding and the message payload."""
 
     topic: str
     schema_name: str
@@ -38,9 +46,15 @@ class ScannedMessage:
     data: bytes
 
 
+def _stream(body: bytes):
+    from mcap.data_stream import ReadDataStream
+
+    return ReadDataStream(io.BytesIO(body))
+
+
 @dataclass
 class McapScan:
-    """Iterate the messages of ``path``; after iterating, ``metadata`` and ``damage`` are filled."""
+    """Iterate the messages of ``path``; while iterating, ``metadata`` and ``damage`` are filled."""
 
     path: Path
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -56,55 +70,90 @@ class McapScan:
         if head != MCAP_MAGIC:
             raise UserError(f"{self.path}: not an MCAP file (bad magic bytes)")
 
-    def read_metadata(self) -> dict[str, dict[str, str]]:
-        """The metadata records, reading only up to the first chunk (the logger writes them first)."""
-        from mcap.records import Chunk, Metadata
+    @property
+    def lost_data(self) -> list[Damage]:
+        return [d for d in self.damage if d.lost]
 
-        for rec in self._records(stop_at_chunk=True):
-            if isinstance(rec, Metadata):
+    def _records(self, damage: list[Damage]) -> Iterator[tuple[int, int, bytes]]:
+        """``(offset, opcode, body)`` of every whole record up to the footer or the first cut-off one."""
+        size = self.path.stat().st_size
+        with open(self.path, "rb") as f:
+            f.seek(len(MCAP_MAGIC))
+            while True:
+                offset = f.tell()
+                head = f.read(9)
+                if not head:
+                    damage.append(Damage(offset, "file ends without the MCAP summary (log not closed)", lost=False))
+                    return
+                if len(head) < 9:
+                    lost = head[0] in (OP_CHUNK, OP_MESSAGE, OP_SCHEMA, OP_CHANNEL)
+                    damage.append(Damage(offset, f"file ends mid-record at byte {offset} (truncated)", lost=lost))
+                    return
+                opcode, length = struct.unpack("<BQ", head)
+                if length > size - offset - 9:
+                    lost = opcode in (OP_CHUNK, OP_MESSAGE, OP_SCHEMA, OP_CHANNEL)
+                    what = {OP_CHUNK: "a chunk", OP_MESSAGE: "a message"}.get(opcode, f"a record (opcode {opcode})")
+                    damage.append(Damage(offset, f"file ends inside {what} at byte {offset} (truncated)", lost=lost))
+                    return
+                body = f.read(length)
+                if opcode == OP_FOOTER:
+                    return
+                yield offset, opcode, body
+
+    def read_metadata(self) -> dict[str, dict[str, str]]:
+        """The metadata records before the first chunk (the logger writes its record first)."""
+        from mcap.records import Metadata
+
+        for _, opcode, body in self._records([]):
+            if opcode == OP_METADATA:
+                try:
+                    rec = Metadata.read(_stream(body))
+                except Exception:  # a garbled metadata record: treated as absent
+                    continue
                 self.metadata[rec.name] = dict(rec.metadata)
-            elif isinstance(rec, Chunk):
+            elif opcode == OP_CHUNK or opcode == OP_MESSAGE:
                 break
         return self.metadata
 
-    def _records(self, stop_at_chunk: bool = False) -> Iterator:
-        from mcap.exceptions import McapError
-        from mcap.stream_reader import StreamReader
+    def _chunk_records(self, offset: int, body: bytes) -> list | None:
+        from mcap.records import Chunk
+        from mcap.stream_reader import breakup_chunk
 
-        with open(self.path, "rb") as f:
-            reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 32)
-            try:
-                for rec in reader.records:
-                    yield rec
-            except (McapError, ValueError, OSError, UnicodeDecodeError, MemoryError) as exc:
-                if not stop_at_chunk:
-                    why = "file ends mid-record (truncated)" if type(exc).__name__ == "EndOfFile" else str(exc)
-                    self.damage.append(Damage(f.tell(), why or type(exc).__name__))
+        try:
+            return breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
+        except Exception as exc:  # zstd/lz4 errors, CRC mismatch, a garbled inner record
+            self.damage.append(Damage(offset, f"chunk at byte {offset} unreadable ({type(exc).__name__}: {exc})"))
+            return None
 
     def messages(self) -> Iterator[ScannedMessage]:
         """Every readable message in file order; damaged chunks are skipped and recorded."""
-        from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
-        from mcap.stream_reader import breakup_chunk
+        from mcap.records import Channel, Message, Metadata, Schema
 
         schemas: dict[int, Schema] = {}
         self.damage = []
-        offset = 0
-        for rec in self._records():
-            if isinstance(rec, DataEnd):
+        for offset, opcode, body in self._records(self.damage):
+            if opcode == OP_DATA_END:
                 return
-            if isinstance(rec, Metadata):
-                self.metadata[rec.name] = dict(rec.metadata)
-                continue
-            if isinstance(rec, Chunk):
-                offset += 1
-                try:
-                    inner = breakup_chunk(rec, validate_crc=True)
-                except Exception as exc:  # zstd/lz4 errors, CRC mismatch, a garbled inner record
-                    self.damage.append(Damage(-1, f"chunk {offset} (t={rec.message_start_time / 1e9:.6f} s) "
-                                                  f"unreadable: {type(exc).__name__}: {exc}"))
+            try:
+                if opcode == OP_CHUNK:
+                    inner = self._chunk_records(offset, body)
+                    if inner is None:
+                        continue
+                elif opcode == OP_MESSAGE:
+                    inner = [Message.read(_stream(body), len(body))]
+                elif opcode == OP_SCHEMA:
+                    inner = [Schema.read(_stream(body))]
+                elif opcode == OP_CHANNEL:
+                    inner = [Channel.read(_stream(body))]
+                elif opcode == OP_METADATA:
+                    rec = Metadata.read(_stream(body))
+                    self.metadata[rec.name] = dict(rec.metadata)
                     continue
-            else:
-                inner = [rec]
+                else:
+                    continue  # indexes, attachments, header: not needed
+            except Exception as exc:
+                self.damage.append(Damage(offset, f"record at byte {offset} unreadable ({type(exc).__name__})"))
+                continue
             for r in inner:
                 if isinstance(r, Schema):
                     schemas[r.id] = r
@@ -113,15 +162,25 @@ class McapScan:
                 elif isinstance(r, Message):
                     entry = self.channels.get(r.channel_id)
                     if entry is None:
-                        self.damage.append(Damage(-1, f"message on unknown channel {r.channel_id} "
-                                                      f"at t={r.log_time / 1e9:.6f} s (its channel record is lost)"))
+                        self.damage.append(Damage(offset, f"message on unknown channel {r.channel_id} at "
+                                                          f"t={r.log_time / 1e9:.6f} s (its channel record is lost)"))
                         continue
                     ch, sc = entry
                     yield ScannedMessage(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
                                          sc.data if sc else b"", ch.message_encoding, r.log_time, r.data)
 
     def topics(self) -> dict[str, str]:
-        """``{topic: schema name}`` of every channel, reading the whole file (for error messages)."""
+        """``{topic: schema name}`` of every channel (from the summary, else by reading the file)."""
+        try:
+            from mcap.reader import make_reader
+
+            with open(self.path, "rb") as f:
+                summary = make_reader(f).get_summary()
+            if summary is not None:
+                return {c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "")
+                        for c in summary.channels.values()}
+        except Exception:  # no readable summary: scan the file
+            pass
         for _ in self.messages():
             pass
         return {ch.topic: (sc.name if sc else "") for ch, sc in self.channels.values()}

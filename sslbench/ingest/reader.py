@@ -242,10 +242,10 @@ class _EpisodeState:
         self.orphans = 0  # attempts read while no episode was open after damage
 
     def damaged(self) -> bool:
-        return len(self.log.scan.damage) > self.damage_mark
+        return len(self.log.scan.lost_data) > self.damage_mark
 
     def damage_reason(self) -> str:
-        return "; ".join(d.reason for d in self.log.scan.damage[self.damage_mark:]) or "log damaged"
+        return "; ".join(d.reason for d in self.log.scan.lost_data[self.damage_mark:]) or "log damaged"
 
     def drop(self, episode_id: str | None, attempts: int, reason: str) -> None:
         self.log.dropped.append(Dropped(episode_id, attempts, reason))
@@ -268,8 +268,10 @@ class _EpisodeState:
             if self.current is not None:
                 self.drop(self.current.episode_id, len(self.current.attempts),
                           "episode has no end marker (a later episode begins)")
+            elif self.damaged():  # data lost since the last episode: a whole episode may have gone with it
+                self.drop(None, self.orphans, f"data lost between episodes: {self.damage_reason()}")
             got = self.frame_at(int(_field(obj, "frame_time_ns", at)), at)  # None if lost to earlier damage
-            self.damage_mark = len(self.log.scan.damage)
+            self.damage_mark = len(self.log.scan.lost_data)
             self.orphans = 0
             seed = obj.get("scene_seed")
             self.current = RawEpisode(eid, None if seed is None else int(seed), got and got[0], [], log_time)
@@ -285,11 +287,11 @@ class _EpisodeState:
             if ep is not None:
                 self.drop(ep.episode_id, len(ep.attempts), f"episode end lost: {self.damage_reason()}")
             self.drop(eid, max(int(logged or 0), self.orphans), f"episode begin lost: {self.damage_reason()}")
-            self.damage_mark, self.orphans = len(self.log.scan.damage), 0
+            self.damage_mark, self.orphans = len(self.log.scan.lost_data), 0
             return None
         if self.damaged() or ep.background is None or (logged is not None and int(logged) != len(ep.attempts)):
             self.drop(eid, max(int(logged or 0), len(ep.attempts)), f"episode damaged: {self.damage_reason()}")
-            self.damage_mark = len(self.log.scan.damage)
+            self.damage_mark = len(self.log.scan.lost_data)
             return None
         return ep
 
@@ -322,5 +324,5 @@ class _EpisodeState:
             why = (f"log ends mid-episode: {self.damage_reason()}" if self.damaged()
                    else "log ends mid-episode (no end marker)")
             self.drop(ep.episode_id, len(ep.attempts), why)
-        elif self.orphans:
-            self.drop(None, self.orphans, f"episode begin lost: {self.damage_reason()}")
+        elif self.damaged():  # data lost after the last complete episode: its begin marker went with it
+            self.drop(None, self.orphans, f"data lost after the last complete episode: {self.damage_reason()}")

@@ -1,0 +1,227 @@
+"""Logger -> ingest -> store: exact actions and rewards, heightmaps within tolerance, idempotence,
+truncated and corrupt logs, bad inputs, and the ``sslbench ingest`` command."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sslbench import logger as L
+from sslbench.cli import app
+from sslbench.dataset import DatasetStore
+from sslbench.errors import UserError
+from sslbench.geometry import world_to_pixel
+from sslbench.ingest import IngestReport, ingest_logs
+from sslbench.ingest.heightmap import normals_from_height, project
+from sslbench.ingest.synthetic import look_down_camera, random_boxes, render
+
+BOUNDS = np.array([[0.0, 0.32], [0.0, 0.32], [0.0, 0.3]])
+RES = 32
+PS = 0.32 / RES
+
+
+def camera():
+    intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
+    return intr, ext, L.CameraInfo(**intr, extrinsics=ext)
+
+
+def make_log(path, episodes=3, attempts=3, seed=0, close=True, gt=False):
+    """Write a log; returns (expected attempts per episode, file size after each end_episode, logger)."""
+    intr, ext, cam = camera()
+    rng = np.random.default_rng(seed)
+    log = L.GraspLogger(path, camera=cam, cell="c1", source={"kind": "robot"}, object_set=["box"],
+                        bounds=BOUNDS, pixel_size=PS)
+    expected, ends = [], []
+    for e in range(episodes):
+        log.begin_episode(*render(intr, ext, []), episode_id=f"s{seed}-e{e}", scene_seed=e)
+        eps = []
+        for k in range(attempts):
+            color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
+            point = np.array([rng.uniform(0.01, 0.31), rng.uniform(0.01, 0.31), 0.02])
+            euler = rng.uniform(-0.5, 0.5, 3)
+            pixel = (3, 5) if k == 0 else None  # a logged pixel is kept as given
+            maps = dict(gt_q=rng.random((RES, RES)).astype(np.float32),
+                        gt_action=rng.uniform(-1, 1, (RES, RES, 3)).astype(np.float32)) if gt else {}
+            log.attempt(color, depth, point, euler, bool(k % 2), pixel=pixel, k=k, **maps)
+            eps.append(dict(color=color, depth=depth, point=point, euler=euler, success=bool(k % 2),
+                            pixel=pixel, **maps))
+        log.end_episode()
+        expected.append(eps)
+        ends.append(os.path.getsize(path))
+    if close:
+        log.close()
+    return expected, ends, log
+
+
+def test_roundtrip_exact_actions_and_rewards(tmp_path):
+    path = tmp_path / "cell.mcap"
+    expected, _, _ = make_log(path, episodes=2, attempts=3, gt=True)
+    report = ingest_logs([path], tmp_path / "data", resolution=RES)
+    assert isinstance(report, IngestReport) and report.complete and report.exit_code == 0
+    assert report.attempts_added == 6 and report.episodes_added == 2
+    store = DatasetStore.open(tmp_path / "data")
+    assert store.shape == (RES, RES) and store.meta.source.cell == "c1" and store.meta.source.kind == "robot"
+    assert store.meta.camera.intrinsics.width == 64
+    intr, ext, _ = camera()
+    i = 0
+    for eps in expected:
+        for exp in eps:
+            att = store.attempt(i)
+            want_pixel = exp["pixel"] or tuple(int(v) for v in world_to_pixel(exp["point"][:2], BOUNDS, PS))
+            assert att.pixel == want_pixel
+            assert np.array_equal(att.euler, exp["euler"].astype(np.float32))
+            assert att.reward == int(exp["success"])
+            color_hm, height_hm = project(exp["color"], exp["depth"], intr, ext, BOUNDS, PS)
+            assert np.array_equal(att.color, color_hm)
+            assert np.abs(att.height - height_hm).max() < 1e-4
+            assert np.abs(att.normals - normals_from_height(height_hm, PS)).max() < 0.02
+            assert np.allclose(att.gt_q, exp["gt_q"]) and np.allclose(att.gt_action, exp["gt_action"])
+            assert att.extras["k"] == exp_index(exp, eps)
+            i += 1
+    bg_color, bg_height = store.background(0)
+    assert np.abs(bg_height).max() < 1e-4
+    assert store.episode_record(1)["episode_id"] == "s0-e1" and store.episode_record(1)["scene_seed"] == 1
+
+
+def exp_index(exp, eps):
+    return next(k for k, e in enumerate(eps) if e is exp)
+
+
+def test_reingest_adds_nothing(tmp_path):
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=2, attempts=2)
+    out = tmp_path / "data"
+    first = ingest_logs([path], out, resolution=RES)
+    fp = DatasetStore.open(out).fingerprint()
+    again = ingest_logs([path], out, resolution=RES)
+    assert again.attempts_added == 0 and again.logs[0].already_ingested and again.exit_code == 0
+    copy = tmp_path / "copy.mcap"  # a truncated copy shares the episode ids: nothing new either
+    data = path.read_bytes()
+    copy.write_bytes(data[: len(data) * 2 // 3])
+    third = ingest_logs([copy], out, resolution=RES, allow_partial=True)
+    assert third.attempts_added == 0
+    store = DatasetStore.open(out)
+    assert store.num_attempts == first.attempts_added == 4 and store.fingerprint() == fp
+    assert store.get_attr("ingest")[first.logs[0].sha256]["episodes"] == ["s0-e0", "s0-e1"]
+
+
+def test_truncated_at_several_offsets_recovers_complete_episodes(tmp_path):
+    path = tmp_path / "t.mcap"
+    _, ends, _ = make_log(path, episodes=3, attempts=2)
+    data = path.read_bytes()
+    cuts = [ends[0] // 2, ends[0], ends[0] + 100, (ends[0] + ends[1]) // 2, ends[1] + 3, ends[2], len(data) - 5]
+    for cut in cuts:
+        bad = tmp_path / f"cut{cut}.mcap"
+        bad.write_bytes(data[:cut])
+        out = tmp_path / f"d{cut}"
+        report = ingest_logs([bad], out, resolution=RES)
+        complete = sum(e <= cut for e in ends)
+        assert report.episodes_added == complete, (cut, report.logs[0])
+        lost = report.dropped
+        if ends[0] <= cut < ends[-1] and cut not in ends:
+            assert lost and all("truncated" in d.reason for d in lost)
+            assert report.exit_code == 1 and IngestReport(out, report.logs, allow_partial=True).exit_code == 0
+        if complete:
+            assert DatasetStore.open(out).num_episodes == complete
+        else:
+            assert not out.exists()  # nothing half-written
+
+
+def test_killed_process_leaves_ingestible_log(tmp_path):
+    path = tmp_path / "k.mcap"
+    _, _, log = make_log(path, episodes=2, attempts=2, close=False)
+    intr, ext, _ = camera()
+    log.begin_episode(*render(intr, ext, []))
+    log.attempt(*render(intr, ext, []), [0.1, 0.1, 0], [0, 0, 0], True)
+    log._writer.flush()  # the partial episode reached the disk, then the process died (no summary)
+    killed = tmp_path / "killed.mcap"
+    shutil.copy(path, killed)
+    log.close()
+    report = ingest_logs([killed], tmp_path / "data", resolution=RES)
+    assert report.episodes_added == 2 and report.attempts_dropped == 1 and report.exit_code == 1
+
+
+def test_corrupt_chunk_in_the_middle_keeps_the_other_episodes(tmp_path):
+    path = tmp_path / "c.mcap"
+    _, ends, _ = make_log(path, episodes=3, attempts=2)
+    data = bytearray(path.read_bytes())
+    mid = (ends[0] + ends[1]) // 2
+    data[mid:mid + 16] = bytes(16)  # zero bytes inside episode 1's chunk data
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    report = ingest_logs([bad], tmp_path / "data", resolution=RES, allow_partial=True)
+    assert report.episodes_added >= 1 and report.dropped
+    ids = DatasetStore.open(tmp_path / "data").episode_ids
+    assert "s0-e0" in ids and "s0-e1" not in ids
+
+
+def _inject(path, what):
+    """A log whose second episode has one bad message of kind ``what``."""
+    intr, ext, cam = camera()
+    color, depth = render(intr, ext, [])
+    with L.GraspLogger(path, camera=cam, bounds=BOUNDS, pixel_size=PS) as log:
+        log.begin_episode(color, depth, episode_id="good")
+        log.attempt(color, depth, [0.1, 0.1, 0], [0, 0, 0], True)
+        log.end_episode()
+        log.begin_episode(color, depth, episode_id="bad")
+        ns = log._now()
+        if what == "size":
+            log._put(L.TOPIC_COLOR, L.encode_raw_image(color[:20], "rgb8", ns), ns)
+        elif what == "encoding":
+            log._put(L.TOPIC_COLOR, L.encode_raw_image(color, "yuv422", ns), ns)
+        elif what == "schema":
+            sid = log._writer.register_schema("acme.Gripper", "jsonschema", b"{}")
+            cid = log._writer.register_channel("/gripper", "json", sid)
+            log._writer.add_message(cid, log_time=ns, data=b"{}", publish_time=ns)
+        if what in ("size", "encoding"):
+            log._put(L.TOPIC_DEPTH, L.encode_raw_image(depth, "32FC1", ns), ns)
+        record = {"timestamp": L.stamp(ns), "episode_id": "bad", "index": 0, "frame_time_ns": ns,
+                  "grasp_point": [0.1, 0.1, 0.0], "orientation": [0, 0, 0], "success": True}
+        log._put(L.TOPIC_ATTEMPT, json.dumps(record).encode(), ns)
+        log.end_episode()
+
+
+@pytest.mark.parametrize("what,match", [
+    ("size", r"/camera/color at t=\d+\.\d+ s: frame size 64x20 disagrees with the intrinsics"),
+    ("encoding", r"/camera/color at t=.*unsupported color image encoding 'yuv422'"),
+    ("schema", r"/gripper at t=.*unknown schema 'acme.Gripper'"),
+    ("noframe", r"/sslbench/attempt at t=.*no frame on /camera/color, /camera/depth"),
+])
+def test_bad_inputs_name_file_topic_and_time(tmp_path, what, match):
+    path = tmp_path / f"{what}.mcap"
+    _inject(path, what)
+    out = tmp_path / "data"
+    with pytest.raises(UserError, match=match) as err:
+        ingest_logs([path], out, resolution=RES)
+    assert str(path) in str(err.value)
+    store = DatasetStore.open(out)  # the good episode before is kept, nothing of the bad one
+    assert store.episode_ids == ["good"] and store.num_attempts == 1
+
+
+def test_not_mcap_and_cli_exit_codes(tmp_path):
+    runner = CliRunner()
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello")
+    res = runner.invoke(app, ["ingest", str(text), "--out", str(tmp_path / "x")])
+    assert res.exit_code != 0 and isinstance(res.exception, UserError) and "not an MCAP file" in str(res.exception)
+    assert not (tmp_path / "x").exists()
+    path = tmp_path / "ok.mcap"
+    _, ends, _ = make_log(path, episodes=2, attempts=1)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: (ends[0] + ends[1]) // 2])
+    ok = runner.invoke(app, ["ingest", str(path), "--out", str(tmp_path / "d1"), "--resolution", str(RES)])
+    assert ok.exit_code == 0, ok.output
+    assert "ok.mcap" in ok.output
+    partial = runner.invoke(app, ["ingest", str(cut), "--out", str(tmp_path / "d2"), "--resolution", str(RES)])
+    assert partial.exit_code == 1 and "dropped" in partial.output
+    allowed = runner.invoke(app, ["ingest", str(cut), "--out", str(tmp_path / "d3"), "--resolution", str(RES),
+                                  "--allow-partial"])
+    assert allowed.exit_code == 0
+    wide = runner.invoke(app, ["ingest", str(path), "--out", str(tmp_path / "d4"), "--resolution", "16",
+                               "--bounds", "0,0.32,0,0.32,0,0.3"])
+    assert wide.exit_code == 0 and DatasetStore.open(tmp_path / "d4").shape == (16, 16)
+    bad = runner.invoke(app, ["ingest", str(path), "--out", str(tmp_path / "d5"), "--bounds", "1,0,0,1,0,1"])
+    assert isinstance(bad.exception, UserError) and "--bounds" in str(bad.exception)
