@@ -1,0 +1,225 @@
+"""The zarr store: round trips, reduced precision, crash safety, bad input, validation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sslbench.dataset import Attempt, DatasetStore, Episode, StorageMeta, make_synthetic_dataset
+from sslbench.dataset import store as store_module
+from sslbench.dataset.synthetic import normals_from_height, synthetic_meta
+from sslbench.dataset.validate import validate_store
+from sslbench.errors import UserError
+
+HW = (12, 16)
+
+
+def random_episode(rng: np.random.Generator, eid: str, attempts: int = 3, gt: bool = False) -> Episode:
+    h, w = HW
+    records = []
+    for _ in range(attempts):
+        height = rng.uniform(0.0, 0.3, HW).astype(np.float32)
+        records.append(Attempt(
+            color=rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+            height=height,
+            normals=normals_from_height(height, 0.01),
+            pixel=(int(rng.integers(h)), int(rng.integers(w))),
+            euler=rng.uniform(-1, 1, 3).astype(np.float32),
+            reward=int(rng.integers(2)),
+            gt_q=rng.random(HW).astype(np.float32) if gt else None,
+            gt_action=rng.uniform(-1, 1, (h, w, 3)).astype(np.float32) if gt else None,
+            extras={"note": eid},
+        ))
+    return Episode(episode_id=eid, scene_seed=int(rng.integers(1000)), background_color=np.zeros((h, w, 3), np.uint8),
+                   background_height=np.zeros(HW, np.float32), attempts=records, source_log="log.mcap")
+
+
+def new_store(tmp_path, storage: StorageMeta | None = None, name: str = "ds") -> DatasetStore:
+    meta = synthetic_meta(HW, seed=0, noise=None)
+    if storage is not None:
+        meta = meta.model_copy(update={"storage": storage})
+    return DatasetStore.create(tmp_path / name, meta)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def test_round_trip_within_the_precision_budget(tmp_path):
+    rng = np.random.default_rng(0)
+    store = new_store(tmp_path)
+    episodes = [random_episode(rng, f"ep{k}", gt=True) for k in range(2)]
+    for ep in episodes:
+        store.append_episode(ep)
+    store.set_attr("log_hashes", {"a.mcap": "123"})
+    back = DatasetStore.open(tmp_path / "ds")
+    assert (back.num_attempts, back.num_episodes) == (6, 2)
+    assert back.has_episode("ep1") and not back.has_episode("ep9")
+    assert back.get_attr("log_hashes") == {"a.mcap": "123"} and back.get_attr("missing", 7) == 7
+    assert back.meta == store.meta
+    for i, att in enumerate(a for ep in episodes for a in ep.attempts):
+        got = back.attempt(i)
+        np.testing.assert_array_equal(got.color, att.color)
+        assert np.abs(got.height - att.height).max() < 0.5e-3  # below 0.5 mm
+        assert angle_deg(got.normals, att.normals).max() < 0.5  # below 0.5 degree
+        assert got.pixel == att.pixel and got.reward == att.reward and got.extras == att.extras
+        np.testing.assert_array_equal(got.euler, att.euler)
+        np.testing.assert_array_equal(got.gt_q, att.gt_q)
+        np.testing.assert_array_equal(got.gt_action, att.gt_action)
+    assert back.episode_record(1) == {"episode_id": "ep1", "scene_seed": episodes[1].scene_seed,
+                                      "source_log": "log.mcap", "first": 3, "count": 3}
+    assert back.episode_of(4) == (1, 1)
+
+
+def test_reduced_precision_error_is_below_half_a_millimetre_and_half_a_degree(tmp_path):
+    rng = np.random.default_rng(1)
+    store = new_store(tmp_path)
+    ep = random_episode(rng, "ep0", attempts=2)
+    n = rng.normal(size=(*HW, 3))
+    n[..., 2] = np.abs(n[..., 2]) + 0.05  # any direction with z up, steep ones included
+    ep.attempts[0].normals = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+    store.append_episode(ep)
+    got = store.attempt(0)
+    assert np.abs(got.height - ep.attempts[0].height).max() <= StorageMeta().height_step_m / 2 + 1e-7
+    assert angle_deg(got.normals, ep.attempts[0].normals).max() < 0.5
+    lossless = new_store(tmp_path, StorageMeta(height="float32", normals="float32"), name="exact")
+    lossless.append_episode(ep)
+    np.testing.assert_array_equal(lossless.attempt(0).height, ep.attempts[0].height)
+    np.testing.assert_array_equal(lossless.attempt(0).normals, ep.attempts[0].normals)
+
+
+@pytest.mark.parametrize("fail_at", ["grow", "commit"])
+def test_interrupted_append_leaves_earlier_episodes_valid(tmp_path, monkeypatch, fail_at):
+    rng = np.random.default_rng(2)
+    store = new_store(tmp_path)
+    first = random_episode(rng, "ep0")
+    store.append_episode(first)
+    fingerprint = store.fingerprint()
+    calls = {"n": 0}
+    real_grow = store_module._grow
+
+    def grow_then_die(arr, n):
+        calls["n"] += 1
+        if calls["n"] == 6:  # some arrays of the second episode written, others not
+            raise KeyboardInterrupt("killed mid-episode")
+        real_grow(arr, n)
+
+    def die(self, **changes):
+        raise KeyboardInterrupt("killed before the commit")
+
+    if fail_at == "grow":
+        monkeypatch.setattr(store_module, "_grow", grow_then_die)
+    else:
+        monkeypatch.setattr(DatasetStore, "_commit", die)
+    with pytest.raises(KeyboardInterrupt):
+        store.append_episode(random_episode(rng, "ep1"))
+    monkeypatch.undo()
+
+    back = DatasetStore.open(tmp_path / "ds", mode="a")
+    assert (back.num_attempts, back.num_episodes) == (3, 1)
+    assert not back.has_episode("ep1")
+    assert back.fingerprint() == fingerprint
+    validate_store(back)
+    second = random_episode(rng, "ep1", attempts=2)
+    assert back.append_episode(second) == range(3, 5)
+    validate_store(tmp_path / "ds")
+    again = DatasetStore.open(tmp_path / "ds")
+    np.testing.assert_array_equal(again.attempt(4).color, second.attempts[1].color)
+    np.testing.assert_array_equal(again.attempt(0).color, first.attempts[0].color)
+
+
+@pytest.mark.parametrize("field,mutate,expected", [
+    ("height", lambda a: a.height.__setitem__((2, 3), np.nan), "attempt 1: height has 1 non-finite"),
+    ("pixel", lambda a: setattr(a, "pixel", (HW[0], 0)), "attempt 1: pixel (row 12, col 0) is outside"),
+    ("color", lambda a: setattr(a, "color", np.zeros((5, 5, 3), np.uint8)), "attempt 1: color has shape (5, 5, 3)"),
+    ("normals", lambda a: setattr(a, "normals", a.normals * 2), "attempt 1: normals are not unit"),
+    ("reward", lambda a: setattr(a, "reward", 2), "attempt 1: reward is 2"),
+])
+def test_bad_attempt_is_refused_before_anything_is_written(tmp_path, field, mutate, expected):
+    rng = np.random.default_rng(3)
+    store = new_store(tmp_path)
+    store.append_episode(random_episode(rng, "ep0"))
+    before = store.fingerprint()
+    bad = random_episode(rng, "ep1")
+    mutate(bad.attempts[1])
+    with pytest.raises(UserError, match=expected.replace("(", r"\(").replace(")", r"\)")) as info:
+        store.append_episode(bad)
+    assert "episode 'ep1'" in str(info.value) and "\n" not in str(info.value)
+    back = DatasetStore.open(tmp_path / "ds")
+    assert back.num_attempts == 3 and back.fingerprint() == before
+    assert back.stored_length("attempts", "color") == 3
+
+
+def test_duplicate_episode_and_read_only_store_are_refused(tmp_path):
+    rng = np.random.default_rng(4)
+    store = new_store(tmp_path)
+    store.append_episode(random_episode(rng, "ep0"))
+    with pytest.raises(UserError, match="already in"):
+        store.append_episode(random_episode(rng, "ep0"))
+    with pytest.raises(UserError, match="read-only"):
+        DatasetStore.open(tmp_path / "ds").append_episode(random_episode(rng, "ep1"))
+    with pytest.raises(UserError, match="already exists"):
+        new_store(tmp_path)
+    with pytest.raises(UserError, match=r"attempt index 3 is outside 0\.\.2"):
+        store.attempt(3)
+
+
+def test_open_errors_name_the_problem(tmp_path):
+    with pytest.raises(UserError, match="no such dataset"):
+        DatasetStore.open(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(UserError, match="not an sslbench dataset"):
+        DatasetStore.open(tmp_path / "empty")
+    (tmp_path / "file.txt").write_text("x")
+    with pytest.raises(UserError, match="not an sslbench dataset"):
+        DatasetStore.open(tmp_path / "file.txt")
+    store = new_store(tmp_path)
+    store.append_episode(random_episode(np.random.default_rng(5), "ep0"))
+    meta_file = tmp_path / "ds" / "zarr.json"
+    root = json.loads(meta_file.read_text())
+    root["attributes"]["sslbench"]["meta"]["schema_version"] = 7
+    meta_file.write_text(json.dumps(root))
+    with pytest.raises(UserError, match="schema version 7 is newer than this sslbench's version 1"):
+        DatasetStore.open(tmp_path / "ds")
+
+
+def test_validate_finds_corrupt_values_by_attempt(tmp_path):
+    import zarr
+
+    rng = np.random.default_rng(6)
+    store = new_store(tmp_path, StorageMeta(height="float32"))
+    for k in range(2):
+        store.append_episode(random_episode(rng, f"ep{k}"))
+    lines = validate_store(tmp_path / "ds")
+    assert any("values" in line for line in lines)
+    root = zarr.open_group(str(tmp_path / "ds"), mode="r+")
+    root["attempts/height"][4, 1, 1] = np.nan
+    with pytest.raises(UserError, match=r"attempt 4 \(episode 'ep1', step 1\): height has 1 non-finite"):
+        validate_store(tmp_path / "ds")
+    root["attempts/height"][4, 1, 1] = 0.1
+    root["attempts/pixel"][2] = [0, 99]
+    with pytest.raises(UserError, match=r"attempt 2 \(episode 'ep0', step 2\): pixel \(row 0, col 99\) is outside"):
+        validate_store(tmp_path / "ds")
+
+
+def test_synthetic_dataset_is_deterministic_and_learnable(tmp_path):
+    a = make_synthetic_dataset(tmp_path / "a", episodes=3, attempts_per_episode=8, resolution=32, seed=3, with_gt=True)
+    b = make_synthetic_dataset(tmp_path / "b", episodes=3, attempts_per_episode=8, resolution=32, seed=3, with_gt=True)
+    sa, sb = DatasetStore.open(a), DatasetStore.open(b)
+    assert sa.fingerprint() == sb.fingerprint()
+    validate_store(sa)
+    rewards = sa.column("reward")
+    assert 0 < rewards.sum() < len(rewards)
+    for i in range(sa.num_attempts):
+        att = sa.attempt(i)
+        r, c = att.pixel
+        if att.reward:  # a success needs a graspable top face and a near head-on approach
+            assert att.gt_q[r, c] == 1.0
+            from sslbench.geometry import approach_direction
+
+            assert -approach_direction(att.euler) @ att.normals[r, c] > math.cos(math.radians(21))
+    assert sa.meta.source.kind == "simulation" and sa.meta.resolution == [32, 32]
