@@ -21,7 +21,7 @@ import pybullet as p
 
 from sslbench.geometry import normal_to_euler, pixel_to_world
 from sslbench.sim.cell import Cell
-from sslbench.sim.suction import SuctionConfig, cast_rays, lift_and_hold, peel_torque, seal_test
+from sslbench.sim.suction import SuctionConfig, cast_rays, lift_and_hold, movable_bodies, seal_test
 
 
 @dataclass
@@ -51,17 +51,24 @@ def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: 
     """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene."""
     surf = top_surface(cell, bounds, pixel_size, shape)
     action = normal_to_euler(surf.normal)
-    seal = seal_test(cell, surf.point.reshape(-1, 3), action.reshape(-1, 3), cfg)
-    ok = seal.ok.copy()
-    if ok.any():
-        torque = np.zeros(ok.shape)
-        for body in np.unique(seal.body[ok]):
-            com, _ = p.getBasePositionAndOrientation(int(body), physicsClientId=cell.client)
-            mass = p.getDynamicsInfo(int(body), -1, physicsClientId=cell.client)[0]
-            sel = ok & (seal.body == body)
-            torque[sel] = [peel_torque(c, com, mass) for c in seal.contact[sel]]
-        ok &= torque <= cfg.max_torque
-    return ok.reshape(shape).astype(np.float32), action.astype(np.float32)
+    q = np.zeros(shape[0] * shape[1], dtype=bool)
+    bodies = surf.body.reshape(-1)
+    candidates = np.flatnonzero(np.isin(bodies, movable_bodies(cell)))  # top surface of a movable object
+    if candidates.size:
+        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], cfg)
+        q[candidates] = seal.ok & (peel_torques(cell, seal.body, seal.contact) <= cfg.max_torque)
+    return q.reshape(shape).astype(np.float32), action.astype(np.float32)
+
+
+def peel_torques(cell: Cell, bodies: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """:func:`~sslbench.sim.suction.peel_torque` of each (body, contact) pair (0 where the body is -1)."""
+    torque = np.zeros(len(bodies))
+    for body in np.unique(bodies[bodies >= 0]):
+        com, _ = p.getBasePositionAndOrientation(int(body), physicsClientId=cell.client)
+        mass = p.getDynamicsInfo(int(body), -1, physicsClientId=cell.client)[0]
+        sel = bodies == body
+        torque[sel] = mass * 9.81 * np.linalg.norm(contacts[sel, :2] - np.asarray(com)[:2], axis=1)
+    return torque
 
 
 @dataclass

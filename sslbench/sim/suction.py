@@ -77,7 +77,7 @@ def cast_rays(client: int, starts: np.ndarray, ends: np.ndarray):
     body, frac, pos, nrm = [], [], [], []
     for i in range(0, len(starts), RAY_BATCH):
         out = p.rayTestBatch(starts[i:i + RAY_BATCH].tolist(), ends[i:i + RAY_BATCH].tolist(),
-                             physicsClientId=client)
+                             numThreads=1, physicsClientId=client)
         body.extend(r[0] for r in out)
         frac.extend(r[2] for r in out)
         pos.extend(r[3] for r in out)
@@ -101,7 +101,7 @@ def seal_test(cell: Cell, points: np.ndarray, eulers: np.ndarray, cfg: SuctionCo
     body, frac, pos, nrm = cast_rays(cell.client, starts.reshape(-1, 3), ends.reshape(-1, 3))
     body, frac = body.reshape(n, k1), frac.reshape(n, k1)
     pos, nrm = pos.reshape(n, k1, 3), nrm.reshape(n, k1, 3)
-    movable = np.isin(body[:, 0], np.fromiter(cell.objects, dtype=np.int64, count=len(cell.objects)))
+    movable = np.isin(body[:, 0], movable_bodies(cell))
     cos = np.einsum("ni,ni->n", nrm[:, 0], axis)
     same = np.all(body == body[:, :1], axis=1)
     # depth of each contact along the travel direction; plane fit depth = a + b x + c y in the cup frame
@@ -115,6 +115,11 @@ def seal_test(cell: Cell, points: np.ndarray, eulers: np.ndarray, cfg: SuctionCo
     for failed, code in reversed(checks):  # the first failing check names the reason
         reason = np.where(failed, code, reason)
     return Seal(reason=reason, body=body[:, 0], contact=pos[:, 0], normal=nrm[:, 0])
+
+
+def movable_bodies(cell: Cell) -> np.ndarray:
+    """Ids of the objects that can be picked: in the bin's object list and not fixed (mass > 0)."""
+    return np.array([b for b, spec in cell.objects.items() if spec.mass > 0], dtype=np.int64)
 
 
 @dataclass

@@ -1,0 +1,143 @@
+"""Tests of the PyBullet bin-picking generator: seal rule, ground truth, collection, determinism, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sslbench.errors import UserError
+from sslbench.sim import cell as cell_mod
+from sslbench.sim import suction
+from sslbench.sim.cell import ObjectSpec
+from sslbench.sim.collect import CollectConfig, collect
+from sslbench.sim.suction import SuctionConfig, seal_test
+
+BOX = ObjectSpec("box", "box", (0.04, 0.04, 0.02), mass=0.2)
+
+
+@pytest.fixture
+def one_box():
+    cell = cell_mod.make_cell()
+    body = cell_mod.spawn_object(cell, BOX, [0.0, 0.0, 0.021], [0, 0, 0, 1])
+    cell_mod.settle(cell)
+    yield cell, body
+    cell.close()
+
+
+def test_seal_accepts_flat_top_refuses_steep_edge_and_floor(one_box):
+    cell, body = one_box
+    top = [0.0, 0.0, 0.04]
+    steep = np.radians(40.0)  # beyond the 25 degree limit
+    seal = seal_test(cell, np.array([top, top, [0.035, 0.0, 0.04], [0.15, 0.15, 0.0]]),
+                     np.array([[0, 0, 0], [steep, 0, 0], [0, 0, 0], [0, 0, 0]]), SuctionConfig())
+    assert seal.reason.tolist() == [suction.OK, suction.STEEP, suction.EDGE, suction.FIXED]
+    assert seal.body[0] == body
+    np.testing.assert_allclose(seal.contact[0], top, atol=1e-3)
+    # within the configured angle, the same tilt seals
+    assert seal_test(cell, np.array([top]), np.array([[steep, 0, 0]]), SuctionConfig(max_angle_deg=45)).ok[0]
+
+
+def test_seal_refuses_a_fixed_object():
+    cell = cell_mod.make_cell()
+    try:
+        cell_mod.spawn_object(cell, ObjectSpec("anvil", "box", (0.04, 0.04, 0.02), mass=0.0), [0, 0, 0.02], [0, 0, 0, 1])
+        seal = seal_test(cell, np.array([[0.0, 0.0, 0.04]]), np.zeros((1, 3)), SuctionConfig())
+        assert seal.reason[0] == suction.FIXED
+    finally:
+        cell.close()
+
+
+def test_pick_lifts_and_removes_the_object_and_heavy_offcentre_fails(one_box):
+    cell, body = one_box
+    pick = suction.attempt(cell, np.array([0.0, 0.0, 0.04]), np.zeros(3), SuctionConfig())
+    assert pick.success and pick.object_name == "box" and body not in cell.objects
+    heavy = cell_mod.spawn_object(cell, ObjectSpec("brick", "box", (0.06, 0.03, 0.02), mass=2.0),
+                                  [0.0, 0.0, 0.021], [0, 0, 0, 1])
+    cell_mod.settle(cell)
+    pick = suction.attempt(cell, np.array([0.045, 0.0, 0.04]), np.zeros(3), SuctionConfig())
+    assert not pick.success and pick.reason == "seal_broke" and heavy in cell.objects
+
+
+def test_ground_truth_maps_and_agreement_with_simulated_attempts():
+    from sslbench.ingest.heightmap import project
+    from sslbench.sim import camera as cam_mod
+    from sslbench.sim.groundtruth import agreement, ground_truth_maps
+
+    rng = np.random.default_rng(3)
+    cell = cell_mod.make_cell()
+    try:
+        cell_mod.drop_objects(cell, cell_mod.sample_scene("offline", (4, 4), rng), rng)
+        bounds, res = cell_mod.bin_bounds(), 48
+        ps = cell_mod.BIN_INNER / res
+        cfg = SuctionConfig()
+        q, action = ground_truth_maps(cell, bounds, ps, (res, res), cfg)
+        assert q.shape == (res, res) and action.shape == (res, res, 3)
+        assert 0 < q.mean() < 0.5  # some graspable object pixels, the floor is not
+        assert np.all(np.abs(action[0, 0]) < 1e-6)  # the floor's head-on action is straight down
+        cam = cam_mod.make_camera(160, 120)
+        color, depth = cam_mod.render(cell.client, cam)
+        _, height = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, ps)
+        ag = agreement(cell, q, action, height, bounds, ps, cfg, rng, samples=12)
+        assert ag.checked == 12 and 0 < ag.positives < 12
+        assert ag.rate >= 0.8
+    finally:
+        cell.close()
+
+
+def _rows(path):
+    from sslbench.dataset import DatasetStore
+
+    store = DatasetStore.open(path)
+    return store, [store.attempt(i) for i in range(store.num_attempts)]
+
+
+def _small(tmp_path, name, **kw):
+    base = dict(out=tmp_path / name, attempts=20, scene_set="offline", objects="3", resolution=32,
+                camera_width=160, camera_height=120, seed=1)
+    base.update(kw)
+    return CollectConfig(**base)
+
+
+def test_collection_is_valid_and_same_for_one_and_two_workers(tmp_path):
+    from sslbench.dataset.validate import validate_store
+
+    # 32 attempts: the first two episodes run side by side (a certain cap of 15 each), the rest in turn
+    one = collect(_small(tmp_path, "one", attempts=32), progress=False)
+    two = collect(_small(tmp_path, "two", attempts=32, workers=2), progress=False)
+    assert one["attempts"] == two["attempts"] == 32
+    validate_store(tmp_path / "one")
+    store, a = _rows(tmp_path / "one")
+    _, b = _rows(tmp_path / "two")
+    rewards = [x.reward for x in a]
+    assert 0 < sum(rewards) < len(rewards)  # successes and failures
+    assert store.num_episodes == one["episodes"] >= 2 and store.has_gt  # offline scenes carry ground truth
+    for x, y in zip(a, b, strict=True):
+        assert x.pixel == y.pixel and x.reward == y.reward
+        np.testing.assert_array_equal(x.euler, y.euler)
+        np.testing.assert_array_equal(x.height, y.height)
+        np.testing.assert_array_equal(x.gt_q, y.gt_q)
+
+
+def test_collection_resumes_to_n_and_refuses_other_settings(tmp_path):
+    first = collect(_small(tmp_path, "d", attempts=8, scene_set="online", objects="4", ground_truth=False),
+                    progress=False)
+    assert first["attempts"] == 8
+    more = collect(_small(tmp_path, "d", attempts=14, scene_set="online", objects="4", ground_truth=False),
+                   progress=False)
+    assert more["attempts"] == 14 and more["new_attempts"] == 6
+    store, _ = _rows(tmp_path / "d")
+    assert store.num_attempts == 14
+    with pytest.raises(UserError, match="other settings"):
+        collect(_small(tmp_path, "d", attempts=20, scene_set="online", objects="5", ground_truth=False),
+                progress=False)
+
+
+def test_config_rejects_bad_values(tmp_path):
+    from sslbench.config import validate
+
+    with pytest.raises(UserError, match="policy"):
+        validate(CollectConfig, {"out": tmp_path / "x", "attempts": 5, "policy": "greedy"})
+    with pytest.raises(UserError, match="objects"):
+        validate(CollectConfig, {"out": tmp_path / "x", "attempts": 5, "objects": "12-10"})
+    with pytest.raises(UserError, match="unknown key"):
+        validate(CollectConfig, {"out": tmp_path / "x", "attempts": 5, "colour": 1})
