@@ -22,6 +22,7 @@ def ingest(
     ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP); needs --topics."),
     topics: str = typer.Option(None, "--topics",
                                help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=..."),
+    tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
 ) -> None:
     """Project camera frames to heightmaps and append complete episodes to the dataset (idempotent).
 
@@ -39,7 +40,7 @@ def ingest(
     if topics and not ros2:
         raise UserError("--topics is for ROS 2 bags; add --ros2")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
-                         ros2_topics=topics if ros2 else None, progress=True)
+                         ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance)
     console = Console()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):

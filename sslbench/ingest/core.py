@@ -221,22 +221,24 @@ def _record(store, result: LogResult, episode_ids: list[str], complete: bool) ->
     store.set_attr(ATTR_KEY, logs)
 
 
-def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds):
+def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s: float):
     if ros2_topics is not None:
         from sslbench.ingest.ros2 import Ros2Bag
 
-        return Ros2Bag(path, ros2_topics, bounds=bounds)
+        return Ros2Bag(path, ros2_topics, bounds=bounds, tolerance_s=tolerance_s)
     return SslbenchLog(path)
 
 
 def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike,
                 resolution: int | None = 128, bounds=None, allow_partial: bool = False,
-                ros2_topics: dict[str, str] | str | None = None, progress: bool = False) -> IngestReport:
+                ros2_topics: dict[str, str] | str | None = None, progress: bool = False,
+                tolerance_s: float = 0.05) -> IngestReport:
     """Ingest MCAP logs (``ros2_topics``: ROS 2 bags with that topic mapping) into the store ``out``.
 
     ``resolution`` is the number of heightmap cells along the longer side of ``bounds`` (None: the
     log's own pixel size); ``bounds`` (``[[x0,x1],[y0,y1],[z0,z1]]`` or ``"x0,x1,y0,y1,z0,z1"``)
-    overrides the log's. Returns an :class:`IngestReport`; raises :class:`UserError` on bad input.
+    overrides the log's. ``tolerance_s``: how far (seconds) a ROS 2 frame's stamp may be from its grasp's.
+    Returns an :class:`IngestReport`; raises :class:`UserError` on bad input.
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -258,11 +260,11 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
     bar = _Bar(progress)
     with bar:
         for path in paths:
-            report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, bar))
+            report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, tolerance_s, bar))
     return report
 
 
-def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, bar) -> LogResult:
+def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tolerance_s, bar) -> LogResult:
     digest = file_sha256(path)
     result = LogResult(str(path), digest)
     if target.store is not None:
@@ -271,7 +273,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, bar
             result.already_ingested = True
             result.episodes_skipped = len(known.get("episodes", []))
             return result
-    log = open_log(path, ros2_topics, bounds)
+    log = open_log(path, ros2_topics, bounds, tolerance_s)
     geo = target.geometry_for(log, resolution, bounds)
     ids: list[str] = []
     task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())

@@ -1,0 +1,311 @@
+"""ROS 2 bags (``ros2 bag record`` in MCAP) as ingest input, decoded with mcap-ros2-support (no ROS needed).
+
+Topic mapping (``--topics color=...,depth=...,info=...,grasp=...``):
+
+* ``color``: ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8, bgra8);
+* ``depth``: ``sensor_msgs/msg/Image`` (16UC1 in millimetres, 32FC1 in metres), aligned to colour;
+* ``info``: ``sensor_msgs/msg/CameraInfo`` (the first message gives the intrinsics, from ``k``);
+* ``grasp``: ``std_msgs/msg/String`` whose ``data`` is one JSON object (datasets/logs.md):
+  ``{"event": "empty_bin"}`` begins an episode (its frame is the empty-bin background),
+  ``{"event": "grasp", "grasp_point": [x,y,z], "orientation": [r,p,y], "success": true, ...}`` is one
+  attempt, ``{"event": "episode_end"}`` ends the episode. ``empty_bin`` (or a ``{"event": "meta"}``
+  message) carries ``camera_extrinsics`` (4x4 camera-to-world) and may carry ``bounds``, ``cell``,
+  ``object_set``.
+
+Frames are matched to a grasp by time: the colour and depth frames whose ``header.stamp`` is nearest
+to the grasp's ``stamp`` (the time of the image it was planned on), within ``tolerance_s``; a grasp
+without ``stamp`` takes the last frames received before it. The bag is read twice: once for the
+grasp topic and the camera info, once for the frames, keeping only the best frame per grasp.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from sslbench.errors import UserError
+from sslbench.ingest.mcapscan import McapScan, ScannedMessage
+from sslbench.ingest.reader import Dropped, Frame, RawAttempt, RawEpisode, image_from_buffer, where
+from sslbench.logger import CameraInfo
+
+ROLES = ("color", "depth", "info", "grasp")
+SCHEMAS = {"color": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image",
+           "info": "sensor_msgs/msg/CameraInfo", "grasp": "std_msgs/msg/String"}
+DEFAULT_TOLERANCE_S = 0.05
+
+_SEP = "=" * 80
+_TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+_HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+#: The ros2msg schema texts ``ros2 bag record`` writes (message, then each dependency), for writing test bags.
+IMAGE_MSGDEF = (
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\n"
+    f"uint32 step\nuint8[] data\n{_SEP}\n{_HEADER}{_SEP}\n{_TIME}")
+CAMERA_INFO_MSGDEF = (
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
+    "float64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\n"
+    f"sensor_msgs/RegionOfInterest roi\n{_SEP}\n{_HEADER}{_SEP}\n{_TIME}{_SEP}\n"
+    "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\n"
+    "bool do_rectify\n")
+STRING_MSGDEF = "string data\n"
+
+
+def parse_topics(text: str | dict) -> dict[str, str]:
+    """``"color=/a,depth=/b,info=/c,grasp=/d"`` -> ``{"color": "/a", ...}`` (all four roles required)."""
+    if isinstance(text, dict):
+        pairs = dict(text)
+    else:
+        pairs = {}
+        for part in filter(None, (p.strip() for p in str(text).split(","))):
+            if "=" not in part:
+                raise UserError(f"--topics: {part!r} is not role=topic (roles: {', '.join(ROLES)})")
+            role, topic = (s.strip() for s in part.split("=", 1))
+            pairs[role] = topic
+    unknown = sorted(set(pairs) - set(ROLES))
+    missing = [r for r in ROLES if r not in pairs]
+    if unknown or missing:
+        raise UserError(f"--topics needs exactly {', '.join(ROLES)}; "
+                        + (f"unknown {', '.join(unknown)}" if unknown else f"missing {', '.join(missing)}"))
+    return pairs
+
+
+def _ns(stamp) -> int:
+    """Nanoseconds of a ROS time (``header.stamp``) or of a JSON stamp (seconds, or {sec, nanosec})."""
+    if isinstance(stamp, dict):
+        return int(stamp.get("sec", 0)) * 1_000_000_000 + int(stamp.get("nanosec", stamp.get("nsec", 0)))
+    if isinstance(stamp, (int, float)):
+        return int(round(float(stamp) * 1e9))
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+@dataclass
+class _Event:
+    """One grasp-topic message: its JSON, log time, and the frame it needs."""
+
+    obj: dict
+    log_time: int
+    at: str
+    target_ns: int | None  # header stamp to match; None: the last frames before log_time
+    lost_before: int  # len(scan.lost_data) when it was read
+
+
+@dataclass
+class _Best:
+    """The best frame found so far for one event, per role."""
+
+    diff: int
+    msg: Any
+    at: str
+
+
+class Ros2Bag:
+    """A ROS 2 bag read through a topic mapping; same interface as :class:`SslbenchLog`."""
+
+    def __init__(self, path, topics: dict[str, str] | str, bounds=None, tolerance_s: float = DEFAULT_TOLERANCE_S):
+        from mcap.records import Schema
+        from mcap_ros2.decoder import DecoderFactory
+
+        self.path = Path(path)
+        self.topics = parse_topics(topics)
+        self.tolerance_ns = int(round(float(tolerance_s) * 1e9))
+        self.scan = McapScan(self.path)
+        present = self.scan.topics()
+        for role, topic in self.topics.items():
+            if topic not in present:
+                have = ", ".join(f"{t} ({s})" for t, s in sorted(present.items())) or "none"
+                raise UserError(f"{self.path}: {role} topic {topic!r} is not in the bag; the bag has: {have}")
+            if present[topic] != SCHEMAS[role]:
+                raise UserError(f"{self.path}: {role} topic {topic!r} has schema {present[topic]!r}, "
+                                f"expected {SCHEMAS[role]}")
+        self._factory = DecoderFactory()
+        self._decoders: dict[str, Any] = {}
+        self._schema_cls = Schema
+        self.dropped: list[Dropped] = []
+        self._read_grasps(bounds)
+
+    # -- decoding -------------------------------------------------------------------------------
+    def _decode(self, msg: ScannedMessage, at: str):
+        dec = self._decoders.get(msg.topic)
+        if dec is None:
+            if msg.schema_encoding != "ros2msg" or msg.message_encoding != "cdr":
+                raise UserError(f"{at}: schema encoding {msg.schema_encoding!r} / message encoding "
+                                f"{msg.message_encoding!r} not supported (ros2msg + cdr only; ros2idl is not)")
+            schema = self._schema_cls(id=len(self._decoders) + 1, name=msg.schema_name,
+                                      encoding=msg.schema_encoding, data=msg.schema_data)
+            try:
+                dec = self._factory.decoder_for(msg.message_encoding, schema)
+            except Exception as exc:
+                raise UserError(f"{at}: cannot parse the {msg.schema_name} schema ({exc})") from None
+            self._decoders[msg.topic] = dec
+        try:
+            return dec(msg.data)
+        except Exception as exc:
+            raise UserError(f"{at}: message does not decode as {msg.schema_name} ({type(exc).__name__})") from None
+
+    def _frame_array(self, decoded, role: str, at: str) -> np.ndarray:
+        w, h = int(decoded.width), int(decoded.height)
+        if (w, h) != (self.camera.width, self.camera.height):
+            raise UserError(f"{at}: frame size {w}x{h} disagrees with the intrinsics "
+                            f"({self.camera.width}x{self.camera.height})")
+        return image_from_buffer(bytes(decoded.data), w, h, int(decoded.step), str(decoded.encoding), role, at,
+                                 bigendian=bool(decoded.is_bigendian))
+
+    # -- pass 1: camera info and the grasp topic ------------------------------------------------
+    def _read_grasps(self, bounds) -> None:
+        info = None
+        self.events: list[_Event] = []
+        digest = hashlib.sha256()
+        meta: dict[str, Any] = {}
+        want = {self.topics["info"], self.topics["grasp"]}
+        for msg in self.scan.messages():
+            if msg.topic not in want:
+                continue
+            at = where(self.path, msg.topic, msg.log_time)
+            decoded = self._decode(msg, at)
+            if msg.topic == self.topics["info"]:
+                info = info or (decoded, at)
+                continue
+            digest.update(msg.data)
+            try:
+                obj = json.loads(decoded.data)
+            except ValueError:
+                raise UserError(f"{at}: grasp message is not JSON") from None
+            if not isinstance(obj, dict) or obj.get("event", "grasp") not in ("grasp", "empty_bin", "episode_end", "meta"):
+                raise UserError(f"{at}: grasp message needs an event of grasp, empty_bin, episode_end or meta")
+            for key in ("camera_extrinsics", "bounds", "cell", "object_set", "pixel_size"):
+                if key in obj:
+                    meta[key] = obj[key]
+            if obj.get("event", "grasp") == "meta":
+                continue
+            target = _ns(obj["stamp"]) if obj.get("stamp") is not None else None
+            self.events.append(_Event(obj, msg.log_time, at, target, len(self.scan.lost_data)))
+        if info is None:
+            raise UserError(f"{self.path}: no sensor_msgs/CameraInfo message on {self.topics['info']}")
+        if "camera_extrinsics" not in meta:
+            raise UserError(f"{self.path}: no camera_extrinsics (4x4 camera-to-world) in an empty_bin or meta "
+                            f"message on {self.topics['grasp']} (see datasets/logs.md)")
+        bounds = bounds if bounds is not None else meta.get("bounds")
+        if bounds is None:
+            raise UserError(f"{self.path}: the bag gives no workspace bounds; pass --bounds x0,x1,y0,y1,z0,z1")
+        dec, at = info
+        k = [float(v) for v in dec.k]
+        self.camera = CameraInfo(int(dec.width), int(dec.height), k[0], k[4], k[2], k[5],
+                                 extrinsics=np.asarray(meta["camera_extrinsics"], dtype=np.float64))
+        b = np.asarray(bounds, dtype=np.float64)
+        ps = float(meta.get("pixel_size") or max(b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]) / 128)
+        self.meta = {"camera": self.camera.to_dict(), "cell": meta.get("cell"), "bounds": b.tolist(),
+                     "pixel_size": ps, "object_set": list(meta.get("object_set") or []), "noise": None,
+                     "source": {"kind": "robot", "generator": None, "cell": meta.get("cell")}}
+        self.id_prefix = f"ros2-{digest.hexdigest()[:12]}"
+        self.trust_pixels = "pixel_size" in meta  # a grasp's pixel means something only at a known pixel size
+        self.pass1_damage = list(self.scan.damage)
+
+    def expected_attempts(self) -> int | None:
+        return sum(1 for e in self.events if e.obj.get("event", "grasp") == "grasp")
+
+    # -- pass 2: the frames ---------------------------------------------------------------------
+    def _match_frames(self) -> dict[tuple[int, str], _Best]:
+        """For each event index and role (color, depth) the decoded image message nearest in time."""
+        best: dict[tuple[int, str], _Best] = {}
+        timed = sorted((e.target_ns, i) for i, e in enumerate(self.events) if e.target_ns is not None)
+        stamps = np.array([t for t, _ in timed], dtype=np.int64)
+        ids = [i for _, i in timed]
+        before = sorted((e.log_time, i) for i, e in enumerate(self.events) if e.target_ns is None)
+        last: dict[str, _Best] = {}
+        pointer = 0
+        roles = {self.topics["color"]: "color", self.topics["depth"]: "depth"}
+        for msg in self.scan.messages():
+            while pointer < len(before) and before[pointer][0] < msg.log_time:
+                for role, b in last.items():
+                    best[(before[pointer][1], role)] = b
+                pointer += 1
+            role = roles.get(msg.topic)
+            if role is None:
+                continue
+            at = where(self.path, msg.topic, msg.log_time)
+            decoded = self._decode(msg, at)
+            last[role] = _Best(0, decoded, at)
+            if not len(stamps):
+                continue
+            t = _ns(decoded.header.stamp)
+            lo, hi = np.searchsorted(stamps, [t - self.tolerance_ns, t + self.tolerance_ns + 1])
+            for j in range(lo, hi):
+                diff = abs(int(stamps[j]) - t)
+                key = (ids[j], role)
+                if key not in best or diff < best[key].diff:
+                    best[key] = _Best(diff, decoded, at)
+        for p in range(pointer, len(before)):
+            for role, b in last.items():
+                best[(before[p][1], role)] = b
+        return best
+
+    def _frame(self, best, i: int, event: _Event) -> Frame:
+        got = {role: best.get((i, role)) for role in ("color", "depth")}
+        missing = [self.topics[r] for r, b in got.items() if b is None]
+        if missing:
+            how = (f"within {self.tolerance_ns / 1e9:g} s of stamp {event.target_ns / 1e9:.6f} s"
+                   if event.target_ns is not None else "before it")
+            raise UserError(f"{event.at}: no frame on {', '.join(missing)} {how}")
+        return Frame(self._frame_array(got["color"].msg, "color", got["color"].at),
+                     self._frame_array(got["depth"].msg, "depth", got["depth"].at))
+
+    def episodes(self) -> Iterator[RawEpisode]:
+        best = self._match_frames()
+        current: RawEpisode | None = None
+        lost_at_begin = 0
+        index = 0
+        for i, ev in enumerate(self.events):
+            kind = ev.obj.get("event", "grasp")
+            if kind == "empty_bin":
+                if current is not None:
+                    if ev.lost_before > lost_at_begin:
+                        self._drop_damaged(current)
+                    else:
+                        yield current
+                eid = str(ev.obj.get("episode_id") or f"{self.id_prefix}-{index:05d}")
+                seed = ev.obj.get("scene_seed")
+                current = RawEpisode(eid, None if seed is None else int(seed), self._frame(best, i, ev), [], ev.log_time)
+                lost_at_begin = ev.lost_before
+                index += 1
+            elif kind == "episode_end":
+                if current is None:
+                    continue
+                if ev.lost_before > lost_at_begin:
+                    self._drop_damaged(current)
+                else:
+                    yield current
+                current = None
+            else:
+                if current is None:
+                    self.dropped.append(Dropped(None, 1, f"{ev.at}: grasp before any empty_bin marker"))
+                    continue
+                current.attempts.append(self._attempt(best, i, ev))
+        if current is not None:
+            damaged = any(d.lost for d in self.pass1_damage)
+            why = "bag ends mid-episode (truncated)" if damaged else "bag ends without an episode_end marker"
+            self.dropped.append(Dropped(current.episode_id, len(current.attempts), why))
+
+    def _drop_damaged(self, ep: RawEpisode) -> None:
+        reason = "; ".join(d.reason for d in self.pass1_damage if d.lost) or "bag damaged"
+        self.dropped.append(Dropped(ep.episode_id, len(ep.attempts), f"episode damaged: {reason}"))
+
+    def _attempt(self, best, i: int, ev: _Event) -> RawAttempt:
+        o = ev.obj
+        try:
+            point = np.asarray(o["grasp_point"], dtype=np.float64).reshape(3)
+            euler = np.asarray(o["orientation"], dtype=np.float64).reshape(3)
+            success = o["success"]
+            pixel = (None if o.get("pixel") is None or not self.trust_pixels
+                     else (int(o["pixel"][0]), int(o["pixel"][1])))
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            raise UserError(f"{ev.at}: grasp message needs grasp_point [x,y,z], orientation [roll,pitch,yaw] "
+                            f"and success ({type(exc).__name__}: {exc})") from None
+        if not isinstance(success, bool):
+            raise UserError(f"{ev.at}: success must be true or false, got {success!r}")
+        extras = dict(o.get("extras") or {})
+        return RawAttempt(self._frame(best, i, ev), point, euler, success, pixel,
+                          ev.target_ns if ev.target_ns is not None else ev.log_time, extras=extras)

@@ -1,0 +1,134 @@
+"""A ROS 2 bag written with mcap-ros2-support's writer (full ros2msg schemas, as ``ros2 bag record``
+writes them) ingests: frames matched by stamp, bgr8 / 16UC1 mm / 32FC1 m decoded, markers honoured."""
+
+import json
+
+import numpy as np
+import pytest
+from mcap_ros2.writer import Writer
+
+from sslbench.dataset import DatasetStore
+from sslbench.errors import UserError
+from sslbench.geometry import world_to_pixel
+from sslbench.ingest import ingest_logs
+from sslbench.ingest.heightmap import project
+from sslbench.ingest.synthetic import look_down_camera, random_boxes, render
+
+SEP = "=" * 80
+TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+IMAGE = ("std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\n"
+         f"uint32 step\nuint8[] data\n{SEP}\n{HEADER}{SEP}\n{TIME}")
+CAMERA_INFO = ("std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
+               "float64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\n"
+               f"sensor_msgs/RegionOfInterest roi\n{SEP}\n{HEADER}{SEP}\n{TIME}{SEP}\n"
+               "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\n"
+               "uint32 width\nbool do_rectify\n")
+STRING = "string data\n"
+BOUNDS = np.array([[0.0, 0.32], [0.0, 0.32], [0.0, 0.3]])
+RES = 32
+TOPICS = "color=/cam/color,depth=/cam/depth,info=/cam/info,grasp=/grasp/result"
+
+
+def header(ns):
+    return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera_color_optical_frame"}
+
+
+def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True):
+    intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
+    rng = np.random.default_rng(1)
+    expected = []
+    with open(path, "wb") as f:
+        w = Writer(f)
+        s_img, s_info, s_str = (w.register_msgdef("sensor_msgs/msg/Image", IMAGE),
+                                w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO),
+                                w.register_msgdef("std_msgs/msg/String", STRING))
+        t = 1_700_000_000 * 10**9
+
+        def frame(color, depth, ns):
+            bgr = np.ascontiguousarray(color[..., ::-1])
+            w.write_message("/cam/color", s_img, {"header": header(ns), "height": 48, "width": 64,
+                                                  "encoding": "bgr8", "is_bigendian": 0, "step": 64 * 3,
+                                                  "data": bgr.tobytes()}, log_time=ns, publish_time=ns)
+            if depth_encoding == "16UC1":
+                raw, step = np.round(depth * 1000).astype("<u2"), 64 * 2
+            else:
+                raw, step = depth.astype("<f4"), 64 * 4
+            w.write_message("/cam/depth", s_img, {"header": header(ns + 1000), "height": 48, "width": 64,
+                                                  "encoding": depth_encoding, "is_bigendian": 0, "step": step,
+                                                  "data": raw.tobytes()}, log_time=ns + 1000, publish_time=ns + 1000)
+
+        def grasp(obj, ns):
+            w.write_message("/grasp/result", s_str, {"data": json.dumps(obj)}, log_time=ns, publish_time=ns)
+
+        info = {"header": header(t), "height": 48, "width": 64, "distortion_model": "plumb_bob", "d": [0.0] * 5,
+                "k": [intr["fx"], 0, intr["cx"], 0, intr["fy"], intr["cy"], 0, 0, 1],
+                "r": [1, 0, 0, 0, 1, 0, 0, 0, 1], "p": [intr["fx"], 0, intr["cx"], 0, 0, intr["fy"], intr["cy"], 0, 0, 0, 1, 0],
+                "binning_x": 0, "binning_y": 0,
+                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+        w.write_message("/cam/info", s_info, info, log_time=t, publish_time=t)
+        bg = render(intr, ext, [])
+        frame(*bg, t + 10**8)
+        grasp({"event": "empty_bin", "stamp": (t + 10**8) / 1e9 + stamp_offset_s, "camera_extrinsics": ext.tolist(),
+               "bounds": BOUNDS.tolist(), "cell": "ros-cell"}, t + 2 * 10**8)
+        for k in range(grasps):
+            ns = t + (k + 1) * 10**9
+            color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
+            frame(color, depth, ns)
+            frame(*bg, ns + 3 * 10**7)  # a later frame (during the grasp) that must not be matched
+            point = [float(rng.uniform(0.02, 0.3)), float(rng.uniform(0.02, 0.3)), 0.01]
+            euler = [float(v) for v in rng.uniform(-0.4, 0.4, 3)]
+            grasp({"event": "grasp", "stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9 + int(stamp_offset_s * 1e9)},
+                   "grasp_point": point, "orientation": euler, "success": k % 2 == 0, "extras": {"k": k}},
+                  ns + 5 * 10**8)
+            expected.append(dict(color=color, depth=depth, point=point, euler=euler, success=k % 2 == 0))
+        if end:
+            grasp({"event": "episode_end"}, t + (grasps + 1) * 10**9)
+        w.finish()
+    return expected, intr, ext
+
+
+@pytest.mark.parametrize("depth_encoding", ["16UC1", "32FC1"])
+def test_ros2_bag_ingests(tmp_path, depth_encoding):
+    bag = tmp_path / "run.mcap"
+    expected, intr, ext = write_bag(bag, depth_encoding)
+    report = ingest_logs([bag], tmp_path / "data", resolution=RES, ros2_topics=TOPICS)
+    assert report.complete and report.attempts_added == 3 and report.episodes_added == 1
+    store = DatasetStore.open(tmp_path / "data")
+    assert store.meta.source.cell == "ros-cell" and store.meta.camera.intrinsics.width == 64
+    ps = store.meta.pixel_size
+    for i, exp in enumerate(expected):
+        att = store.attempt(i)
+        assert att.pixel == tuple(int(v) for v in world_to_pixel(np.array(exp["point"][:2]), BOUNDS, ps))
+        assert np.array_equal(att.euler, np.asarray(exp["euler"], np.float32))
+        assert att.reward == int(exp["success"]) and att.extras["k"] == i
+        color_hm, height_hm = project(exp["color"], exp["depth"], intr, ext, BOUNDS, ps)
+        tol = 2e-3 if depth_encoding == "16UC1" else 1e-4  # millimetre depth
+        assert height_hm.max() > 0.015 and np.mean(np.abs(att.height - height_hm) < tol) > 0.99
+        assert np.mean(np.all(att.color == color_hm, axis=-1)) > 0.98
+    again = ingest_logs([bag], tmp_path / "data", resolution=RES, ros2_topics=TOPICS)
+    assert again.attempts_added == 0
+
+
+def test_ros2_missing_topic_lists_the_bag_topics(tmp_path):
+    bag = tmp_path / "run.mcap"
+    write_bag(bag, grasps=1)
+    with pytest.raises(UserError, match=r"'/camera/color' is not in the bag; the bag has: /cam/color "
+                                        r"\(sensor_msgs/msg/Image\), /cam/depth"):
+        ingest_logs([bag], tmp_path / "d", ros2_topics=TOPICS.replace("/cam/color", "/camera/color"))
+    with pytest.raises(UserError, match="missing info"):
+        ingest_logs([bag], tmp_path / "d", ros2_topics="color=/cam/color,depth=/cam/depth,grasp=/grasp/result")
+
+
+def test_ros2_frame_outside_tolerance_and_missing_end(tmp_path):
+    bag = tmp_path / "late.mcap"
+    write_bag(bag, grasps=1, stamp_offset_s=0.2)
+    with pytest.raises(UserError, match=r"/grasp/result at t=.*no frame on /cam/color, /cam/depth within 0.05 s"):
+        ingest_logs([bag], tmp_path / "d", resolution=RES, ros2_topics=TOPICS)
+    assert not (tmp_path / "d").exists()
+    ok = ingest_logs([bag], tmp_path / "d", resolution=RES, ros2_topics=TOPICS, tolerance_s=0.25)
+    assert ok.attempts_added == 1
+    open_bag = tmp_path / "open.mcap"
+    write_bag(open_bag, grasps=2, end=False)
+    report = ingest_logs([open_bag], tmp_path / "d2", resolution=RES, ros2_topics=TOPICS)
+    assert report.attempts_dropped == 2 and "episode_end" in report.dropped[0].reason and report.exit_code == 1
