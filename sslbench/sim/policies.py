@@ -117,7 +117,7 @@ class HeuristicPolicy:
     ``top_k`` best pixels); with probability ``epsilon`` a random object pixel instead. The action is the
     head-on approach to the smoothed surface normal."""
 
-    def __init__(self, epsilon: float = 0.3, top_k: int = 200, sharpness: float = 4.0, cup_radius: float = 0.010):
+    def __init__(self, epsilon: float = 0.25, top_k: int = 200, sharpness: float = 4.0, cup_radius: float = 0.010):
         self.epsilon, self.top_k, self.sharpness, self.cup_radius = epsilon, top_k, sharpness, cup_radius
 
     def __call__(self, obs: Observation, rng: np.random.Generator) -> Choice:
