@@ -304,6 +304,10 @@ def test_finding_best_ssl_beats_on():
     good = cells_of(base + [run_obj(_sc(True, True), s, 0.3e-3) for s in range(2)])
     f = finding_best_ssl_beats_on(good)
     assert f.status == "reproduced" and "0.30" in f.detail and "ON 500" in f.detail
+    assert "25.0% lower, more than one std" in f.detail
+    noisy = cells_of(base + [run_obj(_sc(True, True), s, v) for s, v in ((0, 0.1e-3), (1, 0.6e-3))])
+    f = finding_best_ssl_beats_on(noisy)  # 0.35 vs 0.40, but the SSL seeds spread by 0.35
+    assert f.status == "reproduced" and "within one std" in f.detail
     bad = cells_of(base + [run_obj(_sc(True, True), s, 0.5e-3) for s in range(2)])
     assert finding_best_ssl_beats_on(bad).status == "not reproduced"
     assert finding_best_ssl_beats_on(cells_of(base)).status == "not checked"

@@ -31,6 +31,7 @@ def register(app: typer.Typer) -> None:
             t = rep.table(name)
             if t is not None:
                 console.print(to_rich(t))
+                console.print(Text(t.caption, style="dim"))
         style = {"reproduced": "green", "not reproduced": "red", "not checked": "yellow"}
         for f in rep.findings:
             console.print(Text.assemble(f"Finding {f.number}: ", (f.status, f"bold {style[f.status]}"),

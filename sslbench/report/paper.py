@@ -179,6 +179,28 @@ def _fmt(x: float) -> str:
     return mean_std_text(x, None)
 
 
+def describe(label: Labeller, k: CellKey, topk: bool = True) -> str:
+    """A cell in words: FL L0.9 S=Y C=Y top-k Full (ON 500 alone for ON)."""
+    if k.method == "on":
+        return label(k)
+    return f"{label(k)} S={yn(k, 'soft')} C={yn(k, 'contextual')}" + (f" top-k {topk_label(k.topk)}" if topk else "")
+
+
+def _gap(better: pd.Series, worse: pd.Series) -> str:
+    """How far apart two cells are, and whether that is within the spread over seeds."""
+    a, b = better["mse_e3_mean"], worse["mse_e3_mean"]
+    pct = 100 * (b - a) / b if b else math.nan
+    stds = [x for x in (better["mse_e3_std"], worse["mse_e3_std"]) if isinstance(x, float) and math.isfinite(x)]
+    if not stds:
+        noise = "single seeds: no spread to judge the gap against"
+    elif abs(b - a) < max(stds):
+        noise = "within one std over seeds"
+    else:
+        noise = "more than one std over seeds"
+    shown = f"{pct:.1f}" if abs(pct) >= 0.1 or pct == 0 else f"{pct:.2g}"
+    return f"{shown}% lower, {noise}"
+
+
 def finding_best_ssl_beats_on(cells: pd.DataFrame) -> Finding:
     claim = "The best SSL variant beats ON trained on the smaller train size."
     label = Labeller(list(cells["key"]))
@@ -189,11 +211,11 @@ def finding_best_ssl_beats_on(cells: pd.DataFrame) -> Finding:
         return Finding(1, claim, "not checked", f"needs ON and SSL results (ON cells: {len(on)}, SSL cells: {len(ssl)})")
     on_row = on.loc[on["key"].map(lambda k: k.train_size or 0).idxmin()]
     best = ssl.loc[ssl["mse_e3_mean"].idxmin()]
-    name = f"{label(best['key'])} S={yn(best['key'], 'soft')} C={yn(best['key'], 'contextual')} top-k {topk_label(best['key'].topk)}"
-    ratio = best["mse_e3_mean"] / on_row["mse_e3_mean"] if on_row["mse_e3_mean"] else math.inf
-    detail = (f"best SSL {name}: {_fmt(best['mse_e3_mean'])} vs {label(on_row['key'])}: {_fmt(on_row['mse_e3_mean'])} "
-              f"(x 1e-3; ratio {ratio:.2f})")
-    return Finding(1, claim, "reproduced" if best["mse_e3_mean"] < on_row["mse_e3_mean"] else "not reproduced", detail)
+    won = best["mse_e3_mean"] < on_row["mse_e3_mean"]
+    gap = _gap(best, on_row) if won else _gap(on_row, best).replace("lower", "lower for ON")
+    detail = (f"best SSL {describe(label, best['key'])}: {_fmt(best['mse_e3_mean'])} vs {label(on_row['key'])}: "
+              f"{_fmt(on_row['mse_e3_mean'])} (x 1e-3; {gap})")
+    return Finding(1, claim, "reproduced" if won else "not reproduced", detail)
 
 
 def finding_lower_bound(cells: pd.DataFrame) -> Finding:
@@ -230,10 +252,11 @@ def finding_soft_contextual_best(cells: pd.DataFrame) -> Finding:
         return Finding(3, claim, "not checked",
                        f"needs Full-column cells with soft+contextual ({len(sc)}) and without ({len(other)})")
     b_sc, b_o = sc.loc[sc["mse_e3_mean"].idxmin()], other.loc[other["mse_e3_mean"].idxmin()]
-    detail = (f"best soft + contextual: {label(b_sc['key'])} {_fmt(b_sc['mse_e3_mean'])}; best other: "
-              f"{label(b_o['key'])} S={yn(b_o['key'], 'soft')} C={yn(b_o['key'], 'contextual')} "
-              f"{_fmt(b_o['mse_e3_mean'])} (x 1e-3)")
-    return Finding(3, claim, "reproduced" if b_sc["mse_e3_mean"] <= b_o["mse_e3_mean"] else "not reproduced", detail)
+    won = b_sc["mse_e3_mean"] <= b_o["mse_e3_mean"]
+    detail = (f"best soft + contextual: {describe(label, b_sc['key'], False)} {_fmt(b_sc['mse_e3_mean'])}; best other: "
+              f"{describe(label, b_o['key'], False)} {_fmt(b_o['mse_e3_mean'])} (x 1e-3; "
+              f"{_gap(b_sc, b_o) if won else _gap(b_o, b_sc).replace('lower', 'lower for the other')})")
+    return Finding(3, claim, "reproduced" if won else "not reproduced", detail)
 
 
 def findings(cells: pd.DataFrame) -> list[Finding]:

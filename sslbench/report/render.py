@@ -187,10 +187,11 @@ def latex_document(title: str, preamble_text: list[str], inputs: list[str]) -> s
 
 
 def to_rich(t: Table):
+    """A rich table (the caption is left to the caller: rich would wrap it to the table's width)."""
     from rich.table import Table as RichTable  # noqa: PLC0415
 
     justify = {"l": "left", "c": "center", "r": "right"}
-    rt = RichTable(title=t.title, caption=t.caption, caption_justify="left")
+    rt = RichTable(title=t.title)
     for h, a in zip(t.header, t.align):
         rt.add_column(h, justify=justify[a])
     for i, row in enumerate(t.rows):

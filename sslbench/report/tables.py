@@ -173,7 +173,7 @@ def table1(cells: pd.DataFrame) -> Table:
     seeds = Counter(int(n) for n in cells["n_expected"]).most_common(1)
     caption = (
         "Eval MSE (x 1e-3) on the evaluation set: mean ± sample standard deviation (ddof=1) over "
-        f"{seeds[0][0] if seeds else 0} seeds per cell. S: soft weighting; C: contextual curriculum; 5, 100, Full: "
+        f"{seeds[0][0] if seeds else 0} seed{'' if seeds and seeds[0][0] == 1 else 's'} per cell. S: soft weighting; C: contextual curriculum; 5, 100, Full: "
         "top-k pseudo-labels per image; prefix L: tau_lb, C: tau. "
         + (f"SSL runs train on {', '.join(map(str, sizes))} attempts; ON rows are labelled by theirs. " if sizes else "")
         + "Bold: the best cell of each column. (n=k): only k seeds have a result. "
