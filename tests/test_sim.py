@@ -68,7 +68,7 @@ def test_ground_truth_maps_and_agreement_with_simulated_attempts():
     try:
         cell_mod.drop_objects(cell, cell_mod.sample_scene("offline", (4, 4), rng), rng)
         bounds, res = cell_mod.bin_bounds(), 48
-        ps = cell_mod.BIN_INNER / res
+        ps = cell_mod.pixel_size(res)
         cfg = SuctionConfig()
         q, action = ground_truth_maps(cell, bounds, ps, (res, res), cfg)
         assert q.shape == (res, res) and action.shape == (res, res, 3)

@@ -33,7 +33,7 @@ def gt_agreement(scenes: int, samples: int, resolution: int = 64) -> tuple[float
     from sslbench.sim.groundtruth import agreement, ground_truth_maps
     from sslbench.sim.suction import SuctionConfig
 
-    bounds, ps, cfg = cell_mod.bin_bounds(), cell_mod.BIN_INNER / resolution, SuctionConfig()
+    bounds, ps, cfg = cell_mod.bin_bounds(), cell_mod.pixel_size(resolution), SuctionConfig()
     cam = cam_mod.make_camera()
     agreed = checked = 0
     for k in range(scenes):

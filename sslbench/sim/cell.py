@@ -1,7 +1,7 @@
 """The simulated bin-picking cell: a box-built bin, two object sets, dropping and settling.
 
 The bin's inner floor is the world plane z = 0 and its inner area is ``BIN_INNER`` metres square,
-centred on the origin; the heightmap bounds (:func:`bin_bounds`) cover exactly that area.
+centred on the origin; the heightmap bounds (:func:`bin_bounds`) cover that area less 5 mm per side.
 Objects come from primitive shapes (fast to simulate and to render) and from meshes that ship with
 ``pybullet_data`` (duck, mug, teddy, jenga block, lego brick, procedural random_urdfs blobs).
 """
@@ -17,6 +17,7 @@ import pybullet_data
 from sslbench.errors import UserError
 
 BIN_INNER = 0.42  # m, inner side of the square bin
+WORKSPACE = 0.41  # m, side of the heightmap bounds: the inner area less 5 mm, so the walls stay outside
 WALL_HEIGHT = 0.12  # m
 WALL_THICKNESS = 0.02  # m
 BOUNDS_TOP = 0.30  # m above the floor: top of the heightmap bounds
@@ -74,9 +75,15 @@ OBJECT_SETS = {"online": ONLINE_OBJECTS, "offline": OFFLINE_OBJECTS}
 
 
 def bin_bounds() -> np.ndarray:
-    """Heightmap bounds ``[[x0,x1],[y0,y1],[z0,z1]]`` of the bin's inner area (metres)."""
-    h = BIN_INNER / 2
+    """Heightmap bounds ``[[x0,x1],[y0,y1],[z0,z1]]`` (metres): the bin's inner area, 5 mm in from the walls."""
+    h = WORKSPACE / 2
     return np.array([[-h, h], [-h, h], [0.0, BOUNDS_TOP]])
+
+
+def pixel_size(resolution: int) -> float:
+    """Heightmap pixel size (m) at ``resolution`` cells per side (as ingest computes it from the bounds)."""
+    b = bin_bounds()
+    return float(max(b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]) / int(resolution))
 
 
 def parse_object_count(text: str) -> tuple[int, int]:
