@@ -375,11 +375,12 @@ def test_paper_copy_and_matching():
 # ------------------------------------------------------------------------------------------------ online
 
 
-def make_online(root: Path, name: str, s: dict, seed: int, sr: float, bcr: float, steps=(15, 30, 45)) -> None:
+def make_online(root: Path, name: str, s: dict, seed: int, sr: float, bcr: float, steps=(15, 30, 45),
+                status="ok") -> None:
     d = root / name
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"data": "x", "seed": seed, "ssl": s}))
-    (d / "result.json").write_text(json.dumps({"kind": "online", "status": "ok", "success_rate": sr,
+    (d / "result.json").write_text(json.dumps({"kind": "online", "status": status, "success_rate": sr,
                                                "bin_completion_rate": bcr, "attempts": steps[-1], "bins": 3,
                                                "wall_time_s": 5.0}))
     (d / "metrics.jsonl").write_text("".join(json.dumps({
@@ -393,6 +394,7 @@ def test_table2_bookkeeping(tmp_path):
     make_online(runs, "on-a", ssl(), 0, 0.80, 0.60)
     make_online(runs, "on-b", ssl(), 1, 0.85, 0.40, steps=(10, 30, 50))
     make_online(runs, "fl-a", _sc(True, True), 0, 0.90, 1.0)
+    make_online(runs, "fx-a", ssl("fixmatch"), 0, 0.5, 0.0, status="diverged")
     out = tmp_path / "out"
     summary = write_report(runs, out)
     t2 = pd.read_csv(out / "table2.csv")
@@ -407,7 +409,9 @@ def test_table2_bookkeeping(tmp_path):
     t1 = pd.read_csv(out / "table1.csv")
     assert len(t1) == 1 and t1.n_runs.iloc[0] == 1  # online runs stay out of Table I
     assert (out / "figures" / "fig3_left_online.png").exists() and (out / "figures" / "fig3_left_online.pdf").exists()
-    assert summary["online_variants"] == 2 and summary["runs_found"] == 4
+    fx_line = next(ln for ln in md.splitlines() if ln.startswith("| FI C0.95"))
+    assert "50.0 (n=1) †1/1" in fx_line and "| 83 | 70 |" in fx_line
+    assert summary["online_variants"] == 3 and summary["runs_found"] == 5
 
 
 def test_online_curves_interpolate_over_common_steps(tmp_path):

@@ -40,6 +40,7 @@ def aggregate_online(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFr
             "contextual": key.contextual, "topk": "full" if key.topk is None else key.topk,
             "n_expected": expected.get(key, len(rs)), "n_runs": len(rs),
             "n_failed": sum(r.status == "failed" for r in rs),
+            "n_diverged": sum(r.status == "diverged" for r in rs),
             "sr_pct_mean": float(np.mean(sr)) if sr else math.nan, "sr_pct_std": _nan(sample_std(sr)),
             "bcr_pct_mean": float(np.mean(bcr)) if bcr else math.nan, "bcr_pct_std": _nan(sample_std(bcr)),
             "n_sr": len(sr), "n_bcr": len(bcr),
@@ -78,6 +79,8 @@ def table2(online: pd.DataFrame) -> Table:
         bcr.bold = math.isfinite(r["bcr_pct_mean"]) and round(r["bcr_pct_mean"], 1) == round(best_bcr, 1)
         if r["n_failed"]:
             sr.failed = bcr.failed = str(r["n_failed"])
+        if r["n_diverged"]:
+            sr.diverged = bcr.diverged = f"{r['n_diverged']}/{r['n_runs']}"
         name = label(k)
         if k.topk is not None:
             name += f" top-{k.topk}"
@@ -89,7 +92,7 @@ def table2(online: pd.DataFrame) -> Table:
     caption = ("Online learning in simulation: grasp success rate (SR) and bin completion rate (BCR) over the latest "
                f"15 bins, in %, mean ± sample standard deviation (ddof=1) over {seeds} seeds; bold: best measured. "
                "Paper columns: the paper's Table II (physical Franka robot, 2 seeds), for the variants it reports. "
-               "Attempts and bins: totals over seeds.")
+               "Attempts and bins: totals over seeds. † d/n: d of n seeds diverged; ‡ f: f seeds failed.")
     return Table("table2", "Table II: online learning (SR, BCR %)",
                  ["Method", "S", "C", "SR (%)", "BCR (%)", "Paper SR", "Paper BCR", "Attempts", "Bins"],
                  rows, caption, "lccrrrrrr")
