@@ -156,3 +156,13 @@ def test_evaluate_matches_per_query_computation(data):
     assert got["eval_mse_attempts"] == pytest.approx(float(att.mean()), rel=1e-5)
     assert got["eval_mse_negatives"] == pytest.approx(float(neg.mean()), rel=1e-5)
     assert got["eval_mse"] == pytest.approx(float(torch.cat([att, neg]).mean()), rel=1e-5)
+
+
+def test_constant_predictor_baselines(data):
+    split = load_split(data, "eval")
+    train_rewards = torch.tensor([1.0, 0.0, 0.0, 0.0])  # success rate 0.25
+    targets = torch.cat([split.rewards, torch.zeros(split.neg_image.numel())])
+    rate, best = evaluate_mod.constant_predictor_mse(train_rewards, split)
+    assert rate == pytest.approx(float(((targets - 0.25) ** 2).mean()))
+    p = float(targets.mean())
+    assert best == pytest.approx(p * (1 - p), abs=1e-6) and best <= rate

@@ -130,7 +130,7 @@ def _print_result(result: dict, out: Path) -> None:
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key in ("status", "variant", "epochs", "train_size", "eval_mse", "eval_mse_attempts", "eval_mse_negatives",
-                "eval_bce", "constant_predictor_mse", "pseudo_label_fraction_first", "pseudo_label_fraction_last",
+                "eval_bce", "constant_predictor_mse", "best_constant_mse", "pseudo_label_fraction_first", "pseudo_label_fraction_last",
                 "diverged_epoch", "reason", "wall_time_s", "device"):
         if key in result:
             table.add_row(key, _fmt(result[key]))

@@ -55,8 +55,10 @@ def evaluate(net: ConvSAC, split, device: str | torch.device, batch_size: int = 
     }
 
 
-def constant_predictor_mse(train_rewards: Tensor, split) -> float:
-    """The eval MSE of predicting the training success rate everywhere (the baseline to beat)."""
-    c = float(train_rewards.float().mean())
+def constant_predictor_mse(train_rewards: Tensor, split) -> tuple[float, float]:
+    """Eval MSE of two constant predictors: the training success rate everywhere (what a model that learned
+    nothing about the state would predict), and, in hindsight, the mean eval target (the best constant)."""
     targets = torch.cat([split.rewards.float().cpu(), torch.zeros(split.neg_image.shape[0])])
-    return float(((targets - c) ** 2).mean())
+    c = float(train_rewards.float().mean())
+    best = float(targets.mean())
+    return float(((targets - c) ** 2).mean()), float(((targets - best) ** 2).mean())

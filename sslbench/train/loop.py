@@ -89,7 +89,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         from sslbench.config import validate
         from sslbench.train.config import NetworkConfig
 
-        cfg = cfg.model_copy(update={"network": validate(NetworkConfig, init_ckpt["network"], f"{cfg.init} network")})
+        init_net = validate(NetworkConfig, init_ckpt["network"], f"{cfg.init} network")
+        if cfg.network != NetworkConfig() and cfg.network != init_net:
+            raise UserError(f"network config differs from the --init checkpoint's ({cfg.init}); drop 'network:' "
+                            "to take the checkpoint's")
+        cfg = cfg.model_copy(update={"network": init_net})
     train_split = load_split(cfg.data, cfg.train_split, size=cfg.train_size)
     eval_split = load_split(cfg.data, cfg.eval_split)
     n = int(train_split.states.shape[0])
@@ -120,13 +124,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         learner.load_state_dict(ckpt)
         state = {k: ckpt[k] for k in state}
         state["history"] = list(state["history"])
-    baseline = None
-    try:
-        from sslbench.train.evaluate import constant_predictor_mse
+    from sslbench.train.evaluate import constant_predictor_mse
 
-        baseline = constant_predictor_mse(train_split.rewards, eval_split)
-    except Exception:  # a baseline is informative only
-        pass
+    baseline, best_constant = constant_predictor_mse(train_split.rewards, eval_split)
 
     def result(status: str, diverged_epoch: int | None = None, reason: str | None = None) -> dict:
         last = state["history"][-1] if state["history"] else {}
@@ -139,7 +139,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             "pseudo_label_fraction_first": fr[0] if ssl and fr else None,
             "pseudo_label_fraction_last": fr[-1] if ssl and fr else None,
             "train_size": n, "wall_time_s": state["wall_time_s"], "device": str(device),
-            "constant_predictor_mse": baseline, "variant": cfg.ssl.variant,
+            "constant_predictor_mse": baseline, "best_constant_mse": best_constant, "variant": cfg.ssl.variant,
         }
 
     write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
