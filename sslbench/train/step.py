@@ -10,6 +10,14 @@ Read top to bottom:
 3. joint losses L = L^l + w_u * L^u; the critic loss updates the encoder and critic head, the actor
    loss the actor head (its Q term does not move the critic); optional alpha tuning; EMA update.
 
+Choices (where the paper leaves room):
+- The encoder is shared; it is trained by the critic losses. The actor head sees the embedding detached, and
+  its losses flow through the critic head without updating it (``backward(inputs=...)`` per parameter group).
+- L^u_critic scores the strong view's deterministic action pi(s_hat) (detached), matching the pseudo-labels,
+  which score the weak view's deterministic action; L^u_actor uses a reparameterized sample A ~ pi(.|s_hat).
+- A labeled pixel that leaves the weak view drops out of the labeled losses (weight 0 for that sample).
+- With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi.
+
 No host-device syncs: every statistic is returned as a detached tensor.
 """
 
