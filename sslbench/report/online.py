@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from sslbench.report.render import Cell, Table, mean_std_text
+from sslbench.report.render import Cell, Table
 from sslbench.report.runs import CellKey, Run, sort_key
 from sslbench.report.tables import Labeller, sample_std, yn
 
