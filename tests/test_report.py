@@ -322,6 +322,7 @@ def test_finding_lower_bound():
     calm = [run_obj(_sc(a, b, 0.5), s, 0.2e-3) for a in (0, 1) for b in (0, 1) for s in range(2)]
     f = finding_lower_bound(cells_of(stable + calm))
     assert f.status == "not reproduced" and "0 of 4 cells diverged" in f.detail
+    assert "did not diverge: FL L0.5 S=N C=N, FL L0.5 S=Y C=N, FL L0.5 S=N C=Y, FL L0.5 S=Y C=Y" in f.detail
     # a diverged seed counts even when the MSE is not far above; an unstable 0.9 cell breaks the claim
     flagged = [run_obj(_sc(a, b, 0.5), s, 0.2e-3, status="diverged" if s == 0 else "ok")
                for a in (0, 1) for b in (0, 1) for s in range(2)]
@@ -329,6 +330,7 @@ def test_finding_lower_bound():
     broken = stable + diverging + [run_obj(_sc(0, 0, 0.9), 5, None, status="diverged")]
     f = finding_lower_bound(cells_of(broken))
     assert f.status == "not reproduced" and "7 of 8 cells stable" in f.detail
+    assert f.detail.endswith("not stable: FL L0.9 S=N C=N")
     assert finding_lower_bound(cells_of(stable)).status == "not checked"
 
 

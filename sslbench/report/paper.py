@@ -238,6 +238,14 @@ def finding_lower_bound(cells: pd.DataFrame) -> Finding:
               f"seed; median mean {_fmt(low_mean) if math.isfinite(low_mean) else 'n/a'}); tau_lb 0.7/0.9: "
               f"{n_stable} of {len(high)} cells stable (worst mean {_fmt(ref) if math.isfinite(ref) else 'n/a'}), x 1e-3")
     ok = n_div == len(low) and n_stable == len(high)
+    if not ok:  # name the cells that go against the claim
+        label = Labeller(list(cells["key"]))
+        calm = [describe(label, k, False) for k, d in zip(low["key"], diverged) if not d]
+        unstable = [describe(label, k, False) for k in high["key"] if k not in set(stable["key"])]
+        if calm:
+            detail += f"; did not diverge: {', '.join(calm[:4])}{' ...' if len(calm) > 4 else ''}"
+        if unstable:
+            detail += f"; not stable: {', '.join(unstable[:4])}{' ...' if len(unstable) > 4 else ''}"
     return Finding(2, claim, "reproduced" if ok else "not reproduced", detail)
 
 
