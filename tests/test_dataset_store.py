@@ -151,7 +151,7 @@ def test_bad_attempt_is_refused_before_anything_is_written(tmp_path, field, muta
     assert "episode 'ep1'" in str(info.value) and "\n" not in str(info.value)
     back = DatasetStore.open(tmp_path / "ds")
     assert back.num_attempts == 3 and back.fingerprint() == before
-    assert back.stored_length("attempts", "color") == 3
+    assert not list((tmp_path / "ds" / "attempts" / "color").glob("c.3.*"))  # no map row of the bad episode
 
 
 def test_duplicate_episode_and_read_only_store_are_refused(tmp_path):

@@ -97,7 +97,7 @@ def check_actions(where: Where, pixel: np.ndarray, euler: np.ndarray, reward: np
         raise UserError(f"{where(i)}: euler has non-finite values {euler[i].tolist()}")
     i = _first((reward != 0) & (reward != 1))
     if i is not None:
-        raise UserError(f"{where(i)}: reward is {reward[i]!r}, expected 0 or 1")
+        raise UserError(f"{where(i)}: reward is {reward[i].item()!r}, expected 0 or 1")
 
 
 def check_ground_truth(where: Where, gt_q: np.ndarray | None, gt_action: np.ndarray | None) -> None:

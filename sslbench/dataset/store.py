@@ -9,10 +9,11 @@ Layout (see datasets/README.md)::
     DATA/episodes/background_color (E, 3, H, W), background_height (E, H, W), one chunk per episode
     DATA/splits/<name>/{indices,neg_image,neg_pixels,neg_actions}
 
-Crash safety: zarr's local store replaces every file atomically, and ``append_episode`` writes the
-arrays first and the committed counts (``sslbench.committed``) last. Readers and ``validate`` trust
-only the committed counts, so a process killed mid-episode leaves every earlier episode readable;
-the next append overwrites the uncommitted tail.
+Crash safety: every file is replaced atomically (zarr's local store does so, and so does
+:class:`DirectChunks`), and ``append_episode`` writes the arrays first and the committed counts
+(``sslbench.committed``) last. Arrays grow in steps of ``GROW_ROWS`` rows; readers and ``validate``
+trust only the committed counts, so a process killed mid-episode leaves every earlier episode
+readable, and the next append overwrites the uncommitted tail.
 """
 
 from __future__ import annotations
@@ -61,13 +62,17 @@ def _create_array(group, name: str, tail: tuple[int, ...], dtype: Any, chunk_row
     if dtype is not str:
         kwargs["compressors"] = _compressor(level)
     return group.create_array(name, shape=(rows, *tail), chunks=(chunk_rows, *tail), dtype=dtype,
-                              overwrite=True, **kwargs)
+                              chunk_key_encoding={"name": "default", "separator": "."}, overwrite=True, **kwargs)
+
+
+#: Arrays grow in steps of this many rows, so that appending rarely rewrites their metadata.
+GROW_ROWS = 1024
 
 
 def _grow(arr, n: int):
-    """Set the length along axis 0 (the tail past the committed count is scratch space)."""
-    if arr.shape[0] != n:
-        arr.resize((n, *arr.shape[1:]))
+    """Make room for ``n`` rows along axis 0 (rows past the committed count are scratch space)."""
+    if arr.shape[0] < n:
+        arr.resize((-(-n // GROW_ROWS) * GROW_ROWS, *arr.shape[1:]))
 
 
 def looks_like_hdf5(path: Path) -> bool:
@@ -295,8 +300,7 @@ class DatasetStore:
             columns["gt_action"] = gt_action.transpose(0, 3, 1, 2)
         self._ensure_gt_arrays(gt_q is not None)
         for name, values in columns.items():
-            _grow(a[name], n1)
-            a[name][n0:n1] = values
+            self._write_rows("attempts", name, n0, values)
         episode_columns = {
             "id": np.array([eid], dtype=object),
             "scene_seed": np.array([int(ep.scene_seed)], dtype=np.int64),
@@ -307,12 +311,21 @@ class DatasetStore:
             "background_height": encode_height(np.asarray(ep.background_height, np.float32), st)[None],
         }
         for name, values in episode_columns.items():
-            _grow(self._episodes[name], e0 + 1)
-            self._episodes[name][e0:e0 + 1] = values
+            self._write_rows("episodes", name, e0, values)
         self._commit(committed={"attempts": n1, "episodes": e0 + 1})
         self._episode_ids.append(eid)
         self._episode_set.add(eid)
         return range(n0, n1)
+
+    def _write_rows(self, group: str, name: str, start: int, values: np.ndarray) -> None:
+        """Set the array's length to ``start + len(values)`` and write the rows from ``start``."""
+        arr = self._arrays(group)[name]
+        _grow(arr, start + len(values))
+        direct = self._direct(group, name)
+        if direct is not None:
+            direct.write(start, values)
+        else:
+            arr[start:start + len(values)] = values
 
     def _gt_stack(self, ep: Episode, name: str) -> np.ndarray | None:
         """The episode's stacked ground-truth map ``name``, checking it is given for all attempts or none."""
@@ -392,9 +405,9 @@ class DatasetStore:
         idx = np.asarray(indices, dtype=np.int64)
         if idx.size == 0:
             return np.zeros((0, *arr.shape[1:]), dtype=arr.dtype)
-        direct = direct_chunk_reader(arr)
+        direct = self._direct(group, name)
         if direct is not None:
-            return direct(idx)
+            return direct.read(idx)
         order = np.argsort(idx, kind="stable")
         sorted_idx = idx[order]
         lo, hi = int(sorted_idx[0]), int(sorted_idx[-1]) + 1
@@ -480,6 +493,13 @@ class DatasetStore:
     def stored_length(self, group: str, name: str) -> int:
         return int(self._arrays(group)[name].shape[0])
 
+    def _direct(self, group: str, name: str) -> DirectChunks | None:
+        """The cached :class:`DirectChunks` of a map array (None for other arrays)."""
+        cache = self._arrays(group)
+        if name not in cache.direct:
+            cache.direct[name] = direct_chunks(cache[name])
+        return cache.direct[name]
+
     def _arrays(self, group: str) -> "_ArrayCache":
         if group == "attempts":
             return self._attempts
@@ -494,6 +514,7 @@ class _ArrayCache:
     def __init__(self, group):
         self.group = group
         self._open: dict = {}
+        self.direct: dict = {}
 
     def __contains__(self, name: str) -> bool:
         return name in self._open or name in self.group
@@ -508,46 +529,67 @@ class _ArrayCache:
         return self._open[name]
 
 
-def direct_chunk_reader(arr):
-    """A fast reader of whole rows for arrays chunked one row per chunk on a local store, or None.
+class DirectChunks:
+    """Fast whole-row I/O for arrays chunked one row per chunk, Blosc-compressed, on a local store.
 
-    zarr's codec pipeline costs about 0.3 ms per chunk in Python; a 900-attempt split has 2700 map
-    chunks. This reads the chunk files named by the zarr v3 spec's default key encoding and decodes
-    the Blosc frames directly. Any other layout (or codec) returns None and zarr is used instead.
+    zarr's codec pipeline costs about 1 ms per chunk written and 0.3 ms per chunk read in Python; a
+    900-attempt split has 2700 map chunks. This reads and writes the chunk files that the array's
+    chunk key encoding names, with the array's own Blosc settings (the bytes codec is a no-op for
+    native byte order), so zarr reads what it writes and the other way round. Files are replaced
+    atomically. :func:`direct_chunks` returns None for any other layout, and zarr is used instead.
     """
+
+    def __init__(self, arr, blosc):
+        import numcodecs
+
+        meta = arr.metadata
+        self.root = Path(arr.store_path.store.root) / arr.store_path.path
+        self.tail = tuple(arr.shape[1:])
+        self.dtype = np.dtype(arr.dtype)
+        self.key = meta.chunk_key_encoding.encode_chunk_key
+        self.fill = np.asarray(meta.fill_value, dtype=self.dtype)
+        self.codec = numcodecs.Blosc(cname=blosc.cname.name, clevel=blosc.clevel,
+                                     shuffle={"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}[blosc.shuffle.name],
+                                     blocksize=blosc.blocksize, typesize=self.dtype.itemsize)
+
+    def path(self, i: int) -> Path:
+        return self.root / self.key((int(i),) + (0,) * len(self.tail))
+
+    def read(self, indices: np.ndarray) -> np.ndarray:
+        out = np.empty((len(indices), *self.tail), dtype=self.dtype)
+        for j, i in enumerate(indices):
+            try:
+                raw = self.path(i).read_bytes()
+            except FileNotFoundError:  # zarr skips chunks that equal the fill value
+                out[j] = self.fill
+                continue
+            out[j] = np.frombuffer(self.codec.decode(raw), dtype=self.dtype).reshape(self.tail)
+        return out
+
+    def write(self, start: int, values: np.ndarray) -> None:
+        values = np.ascontiguousarray(values, dtype=self.dtype)
+        for j in range(len(values)):
+            target = self.path(start + j)
+            tmp = target.with_name(f".{target.name}.partial")
+            tmp.write_bytes(self.codec.encode(values[j]))
+            os.replace(tmp, target)
+
+
+def direct_chunks(arr) -> DirectChunks | None:
+    """:class:`DirectChunks` for ``arr`` when its layout allows, else None."""
     from zarr.codecs import BloscCodec, BytesCodec
     from zarr.storage import LocalStore
 
     meta = arr.metadata
-    store = arr.store_path.store
     codecs = getattr(meta, "codecs", ())
-    if (not isinstance(store, LocalStore) or len(codecs) != 2 or not isinstance(codecs[0], BytesCodec)
-            or not isinstance(codecs[1], BloscCodec) or meta.chunks != (1, *arr.shape[1:])
-            or getattr(meta.chunk_key_encoding, "separator", None) != "/"
-            or getattr(meta.chunk_key_encoding, "name", "default") != "default"):
+    if (not isinstance(arr.store_path.store, LocalStore) or len(codecs) != 2
+            or not isinstance(codecs[0], BytesCodec) or not isinstance(codecs[1], BloscCodec)
+            or meta.chunks != (1, *arr.shape[1:]) or not hasattr(meta.chunk_key_encoding, "encode_chunk_key")):
         return None
     dtype = np.dtype(arr.dtype)
     if dtype.itemsize > 1 and (codecs[0].endian is None or codecs[0].endian.value != sys.byteorder):
         return None
-    import numcodecs.blosc
-
-    root = Path(store.root) / arr.store_path.path
-    tail = arr.shape[1:]
-    zeros = "/".join("0" for _ in tail)
-    fill = np.asarray(meta.fill_value, dtype=dtype)
-
-    def read(indices: np.ndarray) -> np.ndarray:
-        out = np.empty((len(indices), *tail), dtype=dtype)
-        for j, i in enumerate(indices):
-            try:
-                raw = (root / "c" / str(int(i)) / zeros).read_bytes()
-            except FileNotFoundError:  # zarr skips chunks that equal the fill value
-                out[j] = fill
-                continue
-            out[j] = np.frombuffer(numcodecs.blosc.decompress(raw), dtype=dtype).reshape(tail)
-        return out
-
-    return read
+    return DirectChunks(arr, codecs[1])
 
 
 def _as_bytes(values: np.ndarray) -> bytes:

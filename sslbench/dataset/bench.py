@@ -1,0 +1,77 @@
+"""Dataset figures for ``sslbench bench``: split load time and bytes on disk per attempt."""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+from sslbench.benchmarks import Figure
+
+RESOLUTION = 128
+LOAD_ATTEMPTS = 900
+ATTEMPTS_PER_EPISODE = 30
+NOISE = {"height_std_m": 0.001, "color_std": 2.0}
+LOAD_TARGET_S = 2.0
+BYTES_TARGET = 60_000
+
+
+def file_bytes(path: Path) -> tuple[int, int]:
+    """(sum of file sizes, bytes allocated on disk) under ``path``."""
+    files = [f.stat() for f in path.rglob("*") if f.is_file()]
+    return sum(s.st_size for s in files), sum(getattr(s, "st_blocks", 0) * 512 for s in files)
+
+
+def write_dataset(path: Path, episodes: int, seed: int, noise: dict | None, copies: int = 1) -> int:
+    """A synthetic 128x128 store; ``copies`` > 1 appends the generated episodes again under new ids."""
+    from sslbench.dataset.store import DatasetStore
+    from sslbench.dataset.synthetic import synthetic_episode, synthetic_meta
+
+    meta = synthetic_meta((RESOLUTION, RESOLUTION), seed, noise, episodes=episodes,
+                          attempts_per_episode=ATTEMPTS_PER_EPISODE)
+    store = DatasetStore.create(path, meta)
+    generated = [synthetic_episode(meta, e, ATTEMPTS_PER_EPISODE, seed, False, noise) for e in range(episodes)]
+    for copy in range(copies):
+        for ep in generated:
+            store.append_episode(dataclasses.replace(ep, episode_id=f"{ep.episode_id}-copy{copy}"))
+    return store.num_attempts
+
+
+def bytes_figure(name: str, path: Path, attempts: int, target: bool) -> Figure:
+    size, allocated = file_bytes(path)
+    per = size / attempts
+    return Figure(name=name, value=per / 1000.0, unit="KB/attempt",
+                  target=f"<= {BYTES_TARGET / 1000:.0f} KB at 128x128" if target else "reported",
+                  ok=(per <= BYTES_TARGET) if target else None,
+                  detail=f"{attempts} attempts, all files of the store; {allocated / attempts / 1000:.1f} KB "
+                         f"allocated in filesystem blocks")
+
+
+def run(quick: bool) -> list[Figure]:
+    from sslbench.dataset.reader import load_split
+    from sslbench.dataset.splits import make_split
+
+    clean_episodes = 10 if quick else LOAD_ATTEMPTS // ATTEMPTS_PER_EPISODE
+    copies = LOAD_ATTEMPTS // (clean_episodes * ATTEMPTS_PER_EPISODE)
+    noisy_episodes = 2 if quick else 10
+    with tempfile.TemporaryDirectory(prefix="sslbench-bench-dataset-") as tmp:
+        clean = Path(tmp) / "clean"
+        single = Path(tmp) / "single"
+        noisy = Path(tmp) / "noisy"
+        n_single = write_dataset(single, clean_episodes, 0, None)
+        figures = [bytes_figure("dataset.bytes_per_attempt", single, n_single, True)]
+        n_noisy = write_dataset(noisy, noisy_episodes, 1, NOISE)
+        figures.append(bytes_figure("dataset.bytes_per_attempt_noisy", noisy, n_noisy, False))
+        n = write_dataset(clean, clean_episodes, 0, None, copies=copies)
+        make_split(clean, train=LOAD_ATTEMPTS, eval=0, seed=0)
+        start = time.perf_counter()
+        tensors = load_split(clean, "train")
+        seconds = time.perf_counter() - start
+        shape = "x".join(str(s) for s in tensors.states.shape)
+        del tensors
+        source = "distinct" if copies == 1 else f"{n // copies} distinct, appended {copies}x"
+        figures.insert(0, Figure(name="dataset.load_900_split_s", value=seconds, unit="s",
+                                 target=f"< {LOAD_TARGET_S:.0f} s", ok=seconds < LOAD_TARGET_S,
+                                 detail=f"states {shape} float32 from a {n}-attempt store ({source})"))
+    return figures
