@@ -1,0 +1,195 @@
+"""The runner on real (tiny) training runs: local engine, skip/lock/failure, SIGKILL and restart, Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sslbench.runner.ablate import execute, plan_grid, prepare_dataset
+from sslbench.runner.engines import EngineOptions
+from sslbench.runner.recipe import load_recipe
+from sslbench.runner.store import RunLock, read_json
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+RUN_JSON_KEYS = {"run_id", "name", "axes", "recipe", "recipe_hash", "dataset_fingerprint", "sslbench_version",
+                 "git_commit", "device", "compute_time_s"}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    from sslbench.dataset import make_synthetic_dataset
+
+    path = tmp_path_factory.mktemp("data") / "ds"
+    make_synthetic_dataset(path, episodes=8, attempts_per_episode=5, resolution=16, seed=0)
+    return path
+
+
+def ci_recipe(tmp_path: Path, dataset: Path, name="ci.yaml", train=None, grid=None) -> Path:
+    """recipes/ci.yaml on the synthetic dataset (no PyBullet), optionally with other train/grid settings."""
+    data = yaml.safe_load((RECIPES / "ci.yaml").read_text())
+    data["dataset"]["path"] = str(dataset)
+    data["dataset"].pop("collect")
+    data["train"].update(train or {})
+    if grid is not None:
+        data["grid"] = grid
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def plan_for(recipe_path: Path, runs: Path, only=None):
+    recipe = load_recipe(recipe_path)
+    probe = plan_grid(recipe, recipe_path, runs, None)
+    fingerprint = prepare_dataset(recipe, probe.train_size, progress=False)
+    return plan_grid(recipe, recipe_path, runs, fingerprint, only=only)
+
+
+def results(runs: Path) -> dict[str, dict]:
+    """Every DONE run's result and metrics, minus timings."""
+    out = {}
+    for done in sorted(runs.glob("*/DONE")):
+        res = read_json(done.parent / "result.json")
+        metrics = [json.loads(line) for line in (done.parent / "metrics.jsonl").read_text().splitlines()]
+        for row in [res, *metrics]:
+            row.pop("wall_time_s", None)
+        out[done.parent.name] = {"result": res, "metrics": metrics}
+    return out
+
+
+@pytest.fixture(scope="module")
+def local_grid(tmp_path_factory, dataset):
+    tmp = tmp_path_factory.mktemp("local")
+    recipe = ci_recipe(tmp, dataset)
+    runs = tmp / "runs"
+    plan = plan_for(recipe, runs)
+    summary = execute(plan, EngineOptions(workers=2, threads=1), runs)
+    return recipe, runs, plan, summary
+
+
+def test_local_engine_runs_the_ci_grid(local_grid):
+    recipe, runs, plan, summary = local_grid
+    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 7
+    for run in plan.runs:
+        d = Path(run.run_dir)
+        assert (d / "DONE").exists() and (d / "checkpoint.pt").exists()
+        meta = read_json(d / "run.json")
+        assert RUN_JSON_KEYS <= set(meta)
+        assert meta["run_id"] == run.run_id and d.name.endswith(run.run_id) and meta["axes"] == run.axes
+        assert meta["compute_time_s"] > 0 and meta["dataset_fingerprint"] == plan.dataset_fingerprint
+        cfg = read_json(d / "config.json")
+        assert cfg["ssl"]["variant"] == run.axes["variant"] and cfg["epochs"] == 1 and cfg["threads"] == 1
+        assert cfg["network"]["widths"] == [4, 8] and "freematch_momentum" in cfg["ssl"]  # every default
+        assert read_json(d / "result.json")["status"] in ("ok", "diverged")
+    names = {Path(r.run_dir).name for r in plan.runs}
+    assert "on-n24-seed0-" + next(r.run_id for r in plan.runs if r.axes["train_size"] == 24) in names
+
+
+def test_done_runs_are_skipped(local_grid):
+    recipe, runs, plan, _ = local_grid
+    stamps = {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
+    again = plan_for(recipe, runs)
+    assert [r.run_id for r in again.runs] == [r.run_id for r in plan.runs]
+    summary = execute(again, EngineOptions(workers=2, threads=1), runs)
+    assert summary.outcomes == [] and summary.skipped_done == 7
+    assert stamps == {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
+
+
+def test_a_locked_run_is_left_to_its_owner(tmp_path, dataset):
+    recipe = ci_recipe(tmp_path, dataset)
+    runs = tmp_path / "runs"
+    plan = plan_for(recipe, runs, only="variant=on")
+    held = plan.runs[0]
+    with RunLock(held.run_dir) as lock:
+        assert lock.acquire()
+        summary = execute(plan, EngineOptions(workers=1, threads=1), runs)
+    by_id = {o["run_id"]: o["status"] for o in summary.outcomes}
+    assert by_id[held.run_id] == "locked" and not (Path(held.run_dir) / "DONE").exists()
+    assert by_id[plan.runs[1].run_id] == "ok" and summary.ok
+
+
+def test_a_failing_run_is_recorded_and_the_grid_goes_on(tmp_path, dataset):
+    recipe = ci_recipe(tmp_path, dataset, train={"eval_split": "nosuchsplit"})
+    runs = tmp_path / "runs"
+    plan = plan_for(recipe, runs, only="variant=on|fixmatch")
+    summary = execute(plan, EngineOptions(workers=1, threads=1), runs)
+    assert summary.failed == 3 and not summary.ok  # every run was tried
+    for run in plan.runs:
+        d = Path(run.run_dir)
+        res = read_json(d / "result.json")
+        assert res["status"] == "failed" and "nosuchsplit" in res["reason"]
+        assert not (d / "DONE").exists() and read_json(d / "run.json")["run_id"] == run.run_id
+
+
+def _cli(*args: str, **kw) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-c", "from sslbench.cli import main; main()", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_cli_user_errors_exit_2_and_write_nothing(tmp_path, dataset):
+    recipe = ci_recipe(tmp_path, dataset)
+    proc = _cli("ablate", "--grid", str(recipe), "--runs-dir", str(tmp_path / "runs"), "--only", "seeed=1")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "did you mean 'seed'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "runs").exists()
+    proc = _cli("ablate", "--grid", str(recipe), "--runs-dir", str(tmp_path / "runs"), "--dry-run",
+                "--only", "variant=flexmatch|freematch")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and "4 runs (of 7 in the grid), 0 already done" in out
+    assert not (tmp_path / "runs").exists()
+
+
+def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, dataset, local_grid):
+    """Two epochs per run, so a killed run has a checkpoint to resume from."""
+    grid = {"axes": {"seed": [0, 1], "train_size": [12]},
+            "blocks": [{"name": "on", "axes": {"variant": ["on"]}},
+                       {"name": "flex", "axes": {"variant": ["flexmatch"], "tau_lb": [0.5], "topk": ["full"]}}]}
+    recipe = ci_recipe(tmp_path, dataset, train={"epochs": 2}, grid=grid)
+    args = ["ablate", "--grid", str(recipe), "--workers", "2", "--threads-per-run", "1"]
+    reference = tmp_path / "reference"
+    proc = _cli(*args, "--runs-dir", str(reference))
+    proc.communicate(timeout=300)
+    assert proc.returncode == 0
+
+    runs = tmp_path / "runs"
+    proc = _cli(*args, "--runs-dir", str(runs))
+    deadline = time.monotonic() + 300
+    while not list(runs.glob("*/DONE")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    survivors = {p.parent.name: p.parent.joinpath("result.json").read_bytes() for p in runs.glob("*/DONE")}
+    assert 1 <= len(survivors) < 4
+    for lock in runs.glob("*/.lock"):  # the killed grid's workers die with it and release their locks
+        for _ in range(100):
+            if RunLock(lock.parent).acquire():
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail(f"{lock} still held after the ablate process was killed")
+
+    proc = _cli(*args, "--runs-dir", str(runs))
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert results(runs) == results(reference) and len(results(runs)) == 4
+    for name, content in survivors.items():  # completed runs were kept, not run again
+        assert (runs / name / "result.json").read_bytes() == content
+
+
+def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):
+    pytest.importorskip("ray")
+    recipe, local_runs, _, _ = local_grid
+    runs = tmp_path / "runs"
+    plan = plan_for(recipe, runs, only="variant=on|flexmatch")
+    summary = execute(plan, EngineOptions(engine="ray", workers=2, threads=1), runs)
+    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 4
+    local = results(local_runs)
+    assert results(runs) == {name: local[name] for name in results(runs)}
