@@ -86,6 +86,20 @@ def test_roundtrip_exact_actions_and_rewards(tmp_path):
     assert store.episode_record(1)["episode_id"] == "s0-e1" and store.episode_record(1)["scene_seed"] == 1
 
 
+def test_other_resolution_recomputes_pixels_and_resamples_gt(tmp_path):
+    path = tmp_path / "gt.mcap"
+    expected, _, _ = make_log(path, episodes=1, attempts=2, gt=True)
+    ingest_logs([path], tmp_path / "data", resolution=2 * RES)
+    store = DatasetStore.open(tmp_path / "data")
+    under = np.arange(2 * RES) // 2  # the log cell under each store cell's centre
+    for i, exp in enumerate(expected[0]):
+        att = store.attempt(i)
+        assert att.pixel == tuple(int(v) for v in world_to_pixel(exp["point"][:2], BOUNDS, PS / 2))
+        assert att.gt_q.shape == (2 * RES, 2 * RES)
+        assert np.array_equal(att.gt_q, exp["gt_q"][under][:, under])
+        assert np.allclose(att.gt_action, exp["gt_action"][under][:, under])
+
+
 def exp_index(exp, eps):
     return next(k for k, e in enumerate(eps) if e is exp)
 

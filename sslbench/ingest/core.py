@@ -129,6 +129,24 @@ def project_frame(frame, camera, geo: Geometry) -> tuple[np.ndarray, np.ndarray]
     return project(frame.color, frame.depth, camera.intrinsics, camera.extrinsics, geo.bounds, geo.pixel_size)
 
 
+def resample_map(values: np.ndarray, src_bounds, src_pixel_size: float, geo: Geometry) -> np.ndarray:
+    """A heightmap-space map of the log's geometry, resampled (nearest cell) to the store's geometry.
+
+    Each store cell takes the log cell under its centre; centres outside the log's map take the
+    nearest edge cell.
+    """
+    from sslbench.geometry import pixel_to_world
+
+    h, w = geo.shape
+    rows = np.stack([np.arange(h), np.zeros(h, np.int64)], axis=-1)
+    cols = np.stack([np.zeros(w, np.int64), np.arange(w)], axis=-1)
+    src_r = world_to_pixel(pixel_to_world(rows, geo.bounds, geo.pixel_size), src_bounds, src_pixel_size)[:, 0]
+    src_c = world_to_pixel(pixel_to_world(cols, geo.bounds, geo.pixel_size), src_bounds, src_pixel_size)[:, 1]
+    src_r = np.clip(src_r, 0, values.shape[0] - 1)
+    src_c = np.clip(src_c, 0, values.shape[1] - 1)
+    return np.ascontiguousarray(values[src_r[:, None], src_c[None, :]])
+
+
 def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: LogResult):
     """The store :class:`~sslbench.dataset.Episode` of a raw episode; attempts outside the bounds are dropped."""
     from sslbench.dataset import Attempt, Episode
@@ -150,8 +168,9 @@ def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: Log
         gt_q = gt_action = None
         if ra.gt_q is not None and log_geo_same:
             gt_q, gt_action = ra.gt_q, ra.gt_action
-        elif ra.gt_q is not None and "gt maps dropped" not in " ".join(result.notes):
-            result.notes.append("gt maps dropped: the ingest's bounds/pixel size differ from the log's")
+        elif ra.gt_q is not None:
+            gt_q, gt_action = (resample_map(m, log.meta["bounds"], log.meta["pixel_size"], geo)
+                               for m in (ra.gt_q, ra.gt_action))
         extras = dict(ra.extras)
         extras.setdefault("grasp_point", [float(v) for v in ra.grasp_point])
         extras.setdefault("time_ns", int(ra.time_ns))
