@@ -151,6 +151,14 @@ def test_report_md_has_provenance_findings_and_figures(rendered):
     assert [f["status"] for f in summary["findings"]] == ["reproduced", "reproduced", "reproduced"]
 
 
+def test_pseudo_label_table(rendered):
+    _, out, _ = rendered
+    md = (out / "pseudo_labels.md").read_text()
+    rows = [ln for ln in md.splitlines() if ln.startswith("| F")]
+    assert len(rows) == 1 + 8 and not any(ln.startswith("| ON") for ln in md.splitlines())  # no pseudo-labels in ON
+    assert "| 20.0% → 60.0% | 20.0% → 60.0% |" in rows[1] and "pseudo_label_fraction_first/last" in md
+
+
 def test_csv_one_row_per_cell(rendered):
     _, out, _ = rendered
     df = pd.read_csv(out / "table1.csv")
