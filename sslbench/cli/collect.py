@@ -23,6 +23,7 @@ def collect(
     seed: int = typer.Option(0, "--seed", help="Episode i is seeded from (seed, i)."),
     workers: int = typer.Option(1, "--workers", help="Parallel simulator processes (same data for any number)."),
     logs: Path = typer.Option(None, "--logs", help="Folder for the MCAP logs (default: <out>.logs)."),
+    camera: str = typer.Option("320x240", "--camera", help="Render size WxH (D415 focal length per pixel)."),
     noise: bool = typer.Option(False, "--noise", help="Depth noise and missing depth, like a stereo camera."),
     ground_truth: bool = typer.Option(None, "--gt/--no-gt",
                                       help="Store approximate ground-truth Q/action maps (default: offline only)."),
@@ -39,11 +40,18 @@ def collect(
     from sslbench.sim.collect import CollectConfig
     from sslbench.sim.collect import collect as run_collect
 
+    from sslbench.errors import UserError
+
+    try:
+        cam_w, cam_h = (int(v) for v in camera.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--camera must be WIDTHxHEIGHT (e.g. 320x240), got {camera!r}") from None
     if objects is None:
         objects = "4" if scene_set == "offline" else "10-12"
     cfg = validate(CollectConfig, {"out": out, "attempts": attempts, "scene_set": scene_set, "objects": objects,
                                    "policy": policy, "epsilon": epsilon, "resolution": resolution, "seed": seed,
-                                   "workers": workers, "logs": logs, "noise": noise, "ground_truth": ground_truth},
+                                   "workers": workers, "logs": logs, "noise": noise, "ground_truth": ground_truth,
+                                   "camera_width": cam_w, "camera_height": cam_h},
                    where="collect")
     console = Console()
     try:

@@ -46,16 +46,28 @@ def top_surface(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[
     return TopSurface(body.reshape(h, w), pos.reshape(h, w, 3), nrm.reshape(h, w, 3))
 
 
+GT_RIM_MARGIN = 1.5  # the ground truth tests the seal with a rim this much wider than the cup's
+GT_MAX_TILT_DEG = 40.0  # and calls surfaces steeper than this ungraspable
+
+
 def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[int, int],
-                      cfg: SuctionConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene."""
+                      cfg: SuctionConfig, rim_margin: float = GT_RIM_MARGIN,
+                      max_tilt_deg: float = GT_MAX_TILT_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene.
+
+    The map is conservative where the outcome hangs on millimetres: it tests the seal with a rim
+    ``rim_margin`` times wider than the cup (a patch that only just fits the cup is lost to the
+    heightmap's quantisation in a real attempt) and refuses surfaces tilted more than ``max_tilt_deg``.
+    """
     surf = top_surface(cell, bounds, pixel_size, shape)
     action = normal_to_euler(surf.normal)
     q = np.zeros(shape[0] * shape[1], dtype=bool)
     bodies = surf.body.reshape(-1)
-    candidates = np.flatnonzero(np.isin(bodies, movable_bodies(cell)))  # top surface of a movable object
+    upright = surf.normal.reshape(-1, 3)[:, 2] >= np.cos(np.radians(max_tilt_deg))
+    candidates = np.flatnonzero(np.isin(bodies, movable_bodies(cell)) & upright)  # a movable object's top
     if candidates.size:
-        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], cfg)
+        wide = cfg.model_copy(update={"cup_radius": cfg.cup_radius * rim_margin})
+        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], wide)
         q[candidates] = seal.ok & (peel_torques(cell, seal.body, seal.contact) <= cfg.max_torque)
     return q.reshape(shape).astype(np.float32), action.astype(np.float32)
 
