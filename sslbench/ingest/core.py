@@ -24,7 +24,7 @@ import numpy as np
 
 from sslbench.errors import UserError
 from sslbench.geometry import world_to_pixel
-from sslbench.ingest.heightmap import heightmap_shape, normals_from_height, project
+from sslbench.ingest.heightmap import camera_rays, heightmap_shape, normals_from_height, project
 from sslbench.ingest.reader import Dropped, RawEpisode, SslbenchLog
 
 ATTR_KEY = "ingest"
@@ -125,8 +125,9 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def project_frame(frame, camera, geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
-    return project(frame.color, frame.depth, camera.intrinsics, camera.extrinsics, geo.bounds, geo.pixel_size)
+def project_frame(frame, camera, geo: Geometry, rays=None) -> tuple[np.ndarray, np.ndarray]:
+    return project(frame.color, frame.depth, camera.intrinsics, camera.extrinsics, geo.bounds, geo.pixel_size,
+                   rays=rays)
 
 
 def resample_map(values: np.ndarray, src_bounds, src_pixel_size: float, geo: Geometry) -> np.ndarray:
@@ -151,13 +152,14 @@ def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: Log
     """The store :class:`~sslbench.dataset.Episode` of a raw episode; attempts outside the bounds are dropped."""
     from sslbench.dataset import Attempt, Episode
 
-    bg_color, bg_height = project_frame(raw.background, log.camera, geo)
+    rays = camera_rays(log.camera.intrinsics, log.camera.extrinsics[:3, :3])
+    bg_color, bg_height = project_frame(raw.background, log.camera, geo, rays)
     log_geo_same = geo.same_as(log.meta["bounds"], log.meta["pixel_size"])
     h, w = geo.shape
     attempts = []
     outside = 0
     for k, ra in enumerate(raw.attempts):
-        color, height = project_frame(ra.frame, log.camera, geo)
+        color, height = project_frame(ra.frame, log.camera, geo, rays)
         if ra.pixel is not None and log_geo_same:
             row, col = ra.pixel
         else:

@@ -68,13 +68,14 @@ def nearest_fill(maps: list[np.ndarray], observed: np.ndarray) -> list[np.ndarra
 
 
 def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics,
-            bounds, pixel_size: float) -> tuple[np.ndarray, np.ndarray]:
+            bounds, pixel_size: float, rays: tuple[np.ndarray, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Project one camera frame into an orthographic heightmap.
 
     ``color`` uint8 ``(h, w, 3)``, ``depth`` float metres ``(h, w)`` (0, negative or non-finite = no
     reading), ``intrinsics`` ``{width, height, fx, fy, cx, cy}``, ``extrinsics`` 4x4 camera-to-world.
     Returns ``(color_hm uint8 (H, W, 3), height_hm float32 (H, W))`` with ``(H, W) =
     heightmap_shape(bounds, pixel_size)``; empty cells are filled from the nearest observed cell.
+    ``rays``: ``camera_rays(intrinsics, extrinsics[:3, :3])``, to reuse across frames of one camera.
     """
     depth = np.asarray(depth, dtype=np.float32)
     color = np.asarray(color)
@@ -86,7 +87,7 @@ def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float
     b = np.asarray(bounds, dtype=np.float64)
     hh, ww = heightmap_shape(b, pixel_size)
     t = np.asarray(extrinsics, dtype=np.float64)
-    dx, dy, dz = camera_rays(intrinsics, t[:3, :3])
+    dx, dy, dz = rays if rays is not None else camera_rays(intrinsics, t[:3, :3])
     with np.errstate(invalid="ignore"):
         x = np.float32(t[0, 3] - b[0, 0]) + depth * dx  # relative to the bounds' lower corner
         y = np.float32(t[1, 3] - b[1, 0]) + depth * dy
@@ -120,6 +121,5 @@ def normals_from_height(height: np.ndarray, pixel_size: float) -> np.ndarray:
     if min(h.shape) < 2:
         return np.broadcast_to(np.array([0, 0, 1], np.float32), h.shape + (3,)).copy()
     dy, dx = np.gradient(h, pixel_size)
-    n = np.stack([-dx, -dy, np.ones_like(h)], axis=-1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    return n.astype(np.float32, copy=False)
+    inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)
+    return np.stack([-dx * inv, -dy * inv, inv], axis=-1).astype(np.float32, copy=False)
