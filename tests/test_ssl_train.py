@@ -26,8 +26,8 @@ def data(tmp_path_factory) -> str:
     return str(path)
 
 
-def config(data: str, epochs: int = 1, **ssl) -> TrainConfig:
-    return TrainConfig(data=data, epochs=epochs, seed=0, threads=1, network=TINY_NET,
+def config(data: str, epochs: int = 1, train_size: int | None = None, **ssl) -> TrainConfig:
+    return TrainConfig(data=data, epochs=epochs, seed=0, threads=1, network=TINY_NET, train_size=train_size,
                        optim={"lr": 1e-3}, ssl=ssl)
 
 
@@ -45,7 +45,7 @@ def test_every_table_one_variant_trains(data, tmp_path):
     assert len(grid) == 74
     for i, ssl in enumerate(grid):
         out = tmp_path / f"run{i}"
-        res = train(config(data, **ssl), out, progress=False)
+        res = train(config(data, train_size=4, **ssl), out, progress=False)  # one step per epoch
         full_low = ssl.get("tau_lb") == 0.5 and ssl.get("topk") is None
         assert res["status"] in (("ok", "diverged") if full_low else ("ok",)), (ssl, res)
         on_disk = json.loads((out / "result.json").read_text())
