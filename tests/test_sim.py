@@ -141,3 +141,62 @@ def test_config_rejects_bad_values(tmp_path):
         validate(CollectConfig, {"out": tmp_path / "x", "attempts": 5, "objects": "12-10"})
     with pytest.raises(UserError, match="unknown key"):
         validate(CollectConfig, {"out": tmp_path / "x", "attempts": 5, "colour": 1})
+
+
+def test_model_policy_collects_with_a_checkpoint(tmp_path):
+    import torch
+
+    from sslbench.model import ConvSAC, model_payload
+    from sslbench.sim.policies import ModelPolicy, Observation, make_policy
+    from sslbench.train.config import NetworkConfig
+
+    torch.manual_seed(0)
+    net = ConvSAC(NetworkConfig(widths=[8, 16], embed_dim=8, head_hidden=8))
+    torch.save(model_payload(net), tmp_path / "tiny.pt")
+    policy = make_policy(f"model:{tmp_path / 'tiny.pt'}", epsilon=0.0)
+    assert isinstance(policy, ModelPolicy)
+    height = np.zeros((32, 32), np.float32)
+    height[10:20, 12:22] = 0.03
+    obs = Observation(np.full((32, 32, 3), 90, np.uint8), height,
+                      np.broadcast_to(np.float32([0, 0, 1]), (32, 32, 3)).copy(), 0.01)
+    q, euler = policy.net(obs.color, obs.height, obs.normals)
+    choice = policy(obs, np.random.default_rng(0))
+    masked = np.where(np.pad(np.ones((24, 24), bool), 4), q, -np.inf)  # the policy skips the wall border
+    assert choice.pixel == tuple(int(v) for v in np.unravel_index(np.argmax(masked), q.shape))
+    np.testing.assert_allclose(choice.euler, euler[choice.pixel], rtol=1e-6)
+    summary = collect(_small(tmp_path, "m", attempts=3, policy=f"model:{tmp_path / 'tiny.pt'}"), progress=False)
+    assert summary["attempts"] == 3
+    with pytest.raises(UserError, match="no checkpoint"):
+        make_policy(f"model:{tmp_path / 'missing.pt'}")
+
+
+def test_killed_collection_keeps_finished_episodes_and_resumes_to_the_same_data(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from sslbench.dataset import DatasetStore
+
+    args = ["--attempts", "30", "--scene-set", "online", "--objects", "3", "--resolution", "32",
+            "--camera", "160x120", "--seed", "4", "--no-gt"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-c", "from sslbench.cli import main; main()", "collect",
+                             "--out", str(tmp_path / "k"), *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (tmp_path / "k.logs" / "episode_00001.json").exists():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = DatasetStore.open(tmp_path / "k")
+    assert 1 <= kept.num_episodes and kept.num_attempts < 30  # finished episodes survive the kill
+    resumed = collect(_small(tmp_path, "k", attempts=30, scene_set="online", objects="3", seed=4,
+                             ground_truth=False), progress=False)
+    fresh = collect(_small(tmp_path, "f", attempts=30, scene_set="online", objects="3", seed=4,
+                           ground_truth=False), progress=False)
+    assert resumed["attempts"] == fresh["attempts"] == 30
+    _, a = _rows(tmp_path / "k")
+    _, b = _rows(tmp_path / "f")
+    assert [(x.pixel, x.reward) for x in a] == [(y.pixel, y.reward) for y in b]
