@@ -1,10 +1,11 @@
 """The dataset layer: a versioned zarr v3 store of grasp attempts, HDF5 export, splits with
 background-subtraction negatives, and the tensor reader the training code uses.
 
-See datasets/README.md for the schema and docs/architecture.md for the contract.
+See datasets/README.md for the schema and docs/architecture.md for the contract. The reader
+(``load_split``, ``SplitTensors``, ``SplitDataset``) imports torch, so it is loaded on first use.
 """
 
-from sslbench.dataset.reader import SplitDataset, SplitTensors, load_split
+from typing import Any
 from sslbench.dataset.schema import (
     SCHEMA_VERSION,
     Attempt,
@@ -35,3 +36,13 @@ __all__ = [
     "make_split",
     "make_synthetic_dataset",
 ]
+
+_LAZY = {"SplitDataset", "SplitTensors", "load_split"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        from sslbench.dataset import reader
+
+        return getattr(reader, name)
+    raise AttributeError(f"module 'sslbench.dataset' has no attribute {name!r}")

@@ -24,6 +24,7 @@ from sslbench.dataset.store import (
     DatasetStore,
     _create_array,
     check_schema_version,
+    direct_chunks,
     looks_like_hdf5,
 )
 from sslbench.errors import UserError
@@ -37,18 +38,18 @@ def _h5_dtype(arr) -> object:
     return h5py.string_dtype() if np.dtype(arr.dtype).kind in "OTU" or arr.dtype == object else np.dtype(arr.dtype)
 
 
-def _write_dataset(group, name: str, arr, n: int) -> None:
-    """Copy the first ``n`` rows of zarr array ``arr`` into a new HDF5 dataset, block by block."""
+def _write_dataset(group, name: str, store: DatasetStore, store_group: str, n: int) -> None:
+    """Copy the committed rows of ``store_group/name`` into a new HDF5 dataset, block by block."""
+    arr = store.raw_array(store_group, name)
     dtype = _h5_dtype(arr)
     is_map = len(arr.shape) >= 3
     chunks = (1, *arr.shape[1:]) if is_map and n else None
     ds = group.create_dataset(name, shape=(n, *arr.shape[1:]), dtype=dtype, chunks=chunks,
                               compression="gzip" if is_map and n else None, compression_opts=1 if is_map and n else None,
                               shuffle=bool(is_map and n))
-    for start in range(0, n, BLOCK):
-        stop = min(n, start + BLOCK)
-        values = np.asarray(arr[start:stop])
-        if dtype is not np.dtype(arr.dtype) and not isinstance(dtype, np.dtype):
+    for start, values in zip(range(0, n, BLOCK), store._blocks(store_group, name, n, BLOCK)):
+        stop = start + len(values)
+        if not isinstance(dtype, np.dtype):
             values = np.array([str(v) for v in values.tolist()], dtype=object)
         ds[start:stop] = values
 
@@ -73,7 +74,7 @@ def export_hdf5(path: str | os.PathLike, out: str | os.PathLike, overwrite: bool
                                                   "background_color", "background_height"), store.num_episodes)):
                 g = f.create_group(group)
                 for name in names:
-                    _write_dataset(g, name, store.raw_array(group, name), n)
+                    _write_dataset(g, name, store, group, n)
             splits = f.create_group("splits")
             for name in store.splits:
                 g = splits.create_group(name)
@@ -110,12 +111,16 @@ def _copy_group(f, store_group, group: str, n: int, where: Path, level: int) -> 
         tail = tuple(ds.shape[1:])
         chunk_rows = 1 if len(tail) >= 2 else SMALL_CHUNK
         arr = _create_array(store_group, name, tail, dtype, chunk_rows, level, rows=n)
+        direct = direct_chunks(arr)
         for start in range(0, n, BLOCK):
             stop = min(n, start + BLOCK)
             values = ds[start:stop]
             if is_string:
                 values = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values], dtype=object)
-            arr[start:stop] = values
+            if direct is not None:
+                direct.write(start, values)
+            else:
+                arr[start:stop] = values
 
 
 def h5_is_string(ds) -> bool:

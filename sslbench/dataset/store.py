@@ -482,9 +482,9 @@ class DatasetStore:
         return ATTEMPT_ARRAYS + (("gt_q", "gt_action") if self.has_gt else ())
 
     def _blocks(self, group: str, name: str, n: int, rows: int = 256) -> Iterable[np.ndarray]:
-        arr = self._arrays(group)[name]
+        """The committed rows of ``group/name`` in blocks of ``rows``."""
         for start in range(0, n, rows):
-            yield np.asarray(arr[start:min(n, start + rows)])
+            yield self.read_rows(name, np.arange(start, min(n, start + rows)), group)
 
     def raw_array(self, group: str, name: str):
         """The zarr array ``group/name`` itself (for export and validation)."""
