@@ -234,6 +234,11 @@ def test_not_mcap_and_cli_exit_codes(tmp_path):
     allowed = runner.invoke(app, ["ingest", str(cut), "--out", str(tmp_path / "d3"), "--resolution", str(RES),
                                   "--allow-partial"])
     assert allowed.exit_code == 0
+    logs_dir = tmp_path / "logs"
+    logs_dir.mkdir()
+    shutil.copy(path, logs_dir / "a.mcap")
+    folder = runner.invoke(app, ["ingest", str(logs_dir), "--out", str(tmp_path / "d6"), "--resolution", str(RES)])
+    assert folder.exit_code == 0 and DatasetStore.open(tmp_path / "d6").num_attempts == 2
     wide = runner.invoke(app, ["ingest", str(path), "--out", str(tmp_path / "d4"), "--resolution", "16",
                                "--bounds", "0,0.32,0,0.32,0,0.3"])
     assert wide.exit_code == 0 and DatasetStore.open(tmp_path / "d4").shape == (16, 16)

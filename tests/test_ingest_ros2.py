@@ -34,12 +34,12 @@ def header(ns):
     return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera_color_optical_frame"}
 
 
-def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True):
+def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1):
     intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
     rng = np.random.default_rng(1)
     expected = []
     with open(path, "wb") as f:
-        w = Writer(f)
+        w = Writer(f, chunk_size=4096)
         s_img, s_info, s_str = (w.register_msgdef("sensor_msgs/msg/Image", IMAGE),
                                 w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO),
                                 w.register_msgdef("std_msgs/msg/String", STRING))
@@ -68,22 +68,24 @@ def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=T
                 "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
         w.write_message("/cam/info", s_info, info, log_time=t, publish_time=t)
         bg = render(intr, ext, [])
-        frame(*bg, t + 10**8)
-        grasp({"event": "empty_bin", "stamp": (t + 10**8) / 1e9 + stamp_offset_s, "camera_extrinsics": ext.tolist(),
-               "bounds": BOUNDS.tolist(), "cell": "ros-cell"}, t + 2 * 10**8)
-        for k in range(grasps):
-            ns = t + (k + 1) * 10**9
-            color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
-            frame(color, depth, ns)
-            frame(*bg, ns + 3 * 10**7)  # a later frame (during the grasp) that must not be matched
-            point = [float(rng.uniform(0.02, 0.3)), float(rng.uniform(0.02, 0.3)), 0.01]
-            euler = [float(v) for v in rng.uniform(-0.4, 0.4, 3)]
-            grasp({"event": "grasp", "stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9 + int(stamp_offset_s * 1e9)},
-                   "grasp_point": point, "orientation": euler, "success": k % 2 == 0, "extras": {"k": k}},
-                  ns + 5 * 10**8)
-            expected.append(dict(color=color, depth=depth, point=point, euler=euler, success=k % 2 == 0))
-        if end:
-            grasp({"event": "episode_end"}, t + (grasps + 1) * 10**9)
+        for e in range(episodes):
+            t0 = t + e * 100 * 10**9
+            frame(*bg, t0 + 10**8)
+            grasp({"event": "empty_bin", "stamp": (t0 + 10**8) / 1e9 + stamp_offset_s, "camera_extrinsics": ext.tolist(),
+                   "bounds": BOUNDS.tolist(), "cell": "ros-cell"}, t0 + 2 * 10**8)
+            for k in range(grasps):
+                ns = t0 + (k + 1) * 10**9
+                color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
+                frame(color, depth, ns)
+                frame(*bg, ns + 3 * 10**7)  # a later frame (during the grasp) that must not be matched
+                point = [float(rng.uniform(0.02, 0.3)), float(rng.uniform(0.02, 0.3)), 0.01]
+                euler = [float(v) for v in rng.uniform(-0.4, 0.4, 3)]
+                grasp({"event": "grasp", "stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9 + int(stamp_offset_s * 1e9)},
+                       "grasp_point": point, "orientation": euler, "success": k % 2 == 0, "extras": {"k": k}},
+                      ns + 5 * 10**8)
+                expected.append(dict(color=color, depth=depth, point=point, euler=euler, success=k % 2 == 0))
+            if end:
+                grasp({"event": "episode_end"}, t0 + (grasps + 1) * 10**9)
         w.finish()
     return expected, intr, ext
 
@@ -132,3 +134,14 @@ def test_ros2_frame_outside_tolerance_and_missing_end(tmp_path):
     write_bag(open_bag, grasps=2, end=False)
     report = ingest_logs([open_bag], tmp_path / "d2", resolution=RES, ros2_topics=TOPICS)
     assert report.attempts_dropped == 2 and "episode_end" in report.dropped[0].reason and report.exit_code == 1
+
+
+def test_ros2_truncated_bag_keeps_complete_episodes(tmp_path):
+    full = tmp_path / "full.mcap"
+    write_bag(full, grasps=2, episodes=2)
+    data = full.read_bytes()
+    bag = tmp_path / "cut.mcap"
+    bag.write_bytes(data[: int(len(data) * 0.5)])  # the data section ends at about 65 %
+    report = ingest_logs([bag], tmp_path / "d", resolution=RES, ros2_topics=TOPICS)
+    assert report.episodes_added == 1 and report.attempts_added == 2
+    assert report.dropped and report.exit_code == 1

@@ -250,6 +250,24 @@ def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s
     return SslbenchLog(path)
 
 
+def expand_paths(paths: Sequence[str | os.PathLike]) -> list[Path]:
+    """Log files in the order given; a directory stands for its ``*.mcap`` files, sorted by name."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                raise UserError(f"{p}: directory has no *.mcap logs")
+            out.extend(found)
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise UserError(f"{p}: no such log file")
+    if not out:
+        raise UserError("no log given")
+    return out
+
+
 def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike,
                 resolution: int | None = 128, bounds=None, allow_partial: bool = False,
                 ros2_topics: dict[str, str] | str | None = None, progress: bool = False,
@@ -263,12 +281,7 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
-    paths = [Path(p) for p in paths]
-    if not paths:
-        raise UserError("no log given")
-    for p in paths:
-        if not p.is_file():
-            raise UserError(f"{p}: no such log file")
+    paths = expand_paths(paths)
     if isinstance(bounds, str):
         bounds = parse_bounds(bounds)
     if isinstance(ros2_topics, str):

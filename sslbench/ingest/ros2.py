@@ -243,9 +243,12 @@ class Ros2Bag:
                 best[(before[p][1], role)] = b
         return best
 
-    def _frame(self, best, i: int, event: _Event) -> Frame:
+    def _frame(self, best, i: int, event: _Event) -> Frame | None:
+        """The event's colour/depth frame; None when it is missing and the bag lost data (damage)."""
         got = {role: best.get((i, role)) for role in ("color", "depth")}
         missing = [self.topics[r] for r, b in got.items() if b is None]
+        if missing and any(d.lost for d in self.pass1_damage):
+            return None
         if missing:
             how = (f"within {self.tolerance_ns / 1e9:g} s of stamp {event.target_ns / 1e9:.6f} s"
                    if event.target_ns is not None else "before it")
@@ -257,33 +260,31 @@ class Ros2Bag:
         best = self._match_frames()
         current: RawEpisode | None = None
         lost_at_begin = 0
+        frames_lost = False
         index = 0
         for i, ev in enumerate(self.events):
             kind = ev.obj.get("event", "grasp")
-            if kind == "empty_bin":
-                if current is not None:
-                    if ev.lost_before > lost_at_begin:
-                        self._drop_damaged(current)
-                    else:
-                        yield current
-                eid = str(ev.obj.get("episode_id") or f"{self.id_prefix}-{index:05d}")
-                seed = ev.obj.get("scene_seed")
-                current = RawEpisode(eid, None if seed is None else int(seed), self._frame(best, i, ev), [], ev.log_time)
-                lost_at_begin = ev.lost_before
-                index += 1
-            elif kind == "episode_end":
-                if current is None:
-                    continue
-                if ev.lost_before > lost_at_begin:
+            if kind in ("empty_bin", "episode_end") and current is not None:
+                if ev.lost_before > lost_at_begin or frames_lost:
                     self._drop_damaged(current)
                 else:
                     yield current
                 current = None
-            else:
+            if kind == "empty_bin":
+                eid = str(ev.obj.get("episode_id") or f"{self.id_prefix}-{index:05d}")
+                seed = ev.obj.get("scene_seed")
+                background = self._frame(best, i, ev)
+                current = RawEpisode(eid, None if seed is None else int(seed), background, [], ev.log_time)
+                lost_at_begin, frames_lost = ev.lost_before, background is None
+                index += 1
+            elif kind == "grasp":
                 if current is None:
                     self.dropped.append(Dropped(None, 1, f"{ev.at}: grasp before any empty_bin marker"))
                     continue
-                current.attempts.append(self._attempt(best, i, ev))
+                attempt = self._attempt(best, i, ev)
+                frames_lost = frames_lost or attempt is None
+                if attempt is not None:
+                    current.attempts.append(attempt)
         if current is not None:
             damaged = any(d.lost for d in self.pass1_damage)
             why = "bag ends mid-episode (truncated)" if damaged else "bag ends without an episode_end marker"
@@ -293,7 +294,7 @@ class Ros2Bag:
         reason = "; ".join(d.reason for d in self.pass1_damage if d.lost) or "bag damaged"
         self.dropped.append(Dropped(ep.episode_id, len(ep.attempts), f"episode damaged: {reason}"))
 
-    def _attempt(self, best, i: int, ev: _Event) -> RawAttempt:
+    def _attempt(self, best, i: int, ev: _Event) -> RawAttempt | None:
         o = ev.obj
         try:
             point = np.asarray(o["grasp_point"], dtype=np.float64).reshape(3)
@@ -307,5 +308,8 @@ class Ros2Bag:
         if not isinstance(success, bool):
             raise UserError(f"{ev.at}: success must be true or false, got {success!r}")
         extras = dict(o.get("extras") or {})
-        return RawAttempt(self._frame(best, i, ev), point, euler, success, pixel,
+        frame = self._frame(best, i, ev)
+        if frame is None:
+            return None
+        return RawAttempt(frame, point, euler, success, pixel,
                           ev.target_ns if ev.target_ns is not None else ev.log_time, extras=extras)
