@@ -40,6 +40,22 @@ def _failed(task: dict, exc: BaseException) -> dict:
     return {"run_id": task["run_id"], "name": task["name"], "status": "failed", "reason": reason}
 
 
+#: Imported once by the forkserver, so runs forked from it start warm (missing modules are skipped).
+PRELOAD = ["torch", "zarr", "sslbench.runner.worker", "sslbench.train", "sslbench.train.loop", "sslbench.train.step",
+           "sslbench.train.evaluate", "sslbench.dataset", "sslbench.model.convsac", "sslbench.model.checkpoint"]
+
+
+def start_context(method: str = "forkserver"):
+    """The multiprocessing context; for forkserver, start the server (with torch imported) now."""
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        from multiprocessing import forkserver
+
+        ctx.set_forkserver_preload(PRELOAD)
+        forkserver.ensure_running()
+    return ctx
+
+
 def _local_init() -> None:
     start_parent_watch()
 
@@ -58,9 +74,7 @@ class LocalEngine:
             method = "forkserver" if sys.platform.startswith("linux") else "spawn"
         if method not in ("spawn", "forkserver"):
             raise UserError(f"start method {method!r}: use spawn or forkserver")
-        ctx = multiprocessing.get_context(method)
-        if method == "forkserver":
-            ctx.set_forkserver_preload(["torch", "sslbench.runner.worker", "sslbench.train"])
+        ctx = start_context(method)
         self.workers = opts.workers
         self.pool = cf.ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, max_tasks_per_child=1,
                                            initializer=_local_init)
