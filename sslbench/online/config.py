@@ -1,0 +1,84 @@
+"""The resolved configuration of one online-learning run (``RUN_DIR/config.json``).
+
+The paper's online setting (Physical Robot Setup; Online training setting): warm start from the
+pretrained ConvSAC, bins of 10-12 objects from the online object set, an episode ends when the bin is
+clear or after 15 attempts, 10 training steps per grasp attempt, learning rate 1e-5 for actor and
+critic, SR and BCR over the latest 15 bins.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from sslbench.config import StrictModel
+from sslbench.train.config import AugmentConfig, NetworkConfig, OptimConfig, SSLConfig, TrainConfig
+
+
+class ExplorationConfig(StrictModel):
+    """How the agent departs from ``argmax Q``.
+
+    ``epsilon_greedy``: with probability ``epsilon`` (drawn from the episode's seeded policy stream) a
+    uniformly random object pixel (height above the floor, away from the bin walls) with the network's
+    action at that pixel; otherwise the inner-bin pixel of maximal Q with its action
+    (:class:`sslbench.sim.policies.ModelPolicy`). ``greedy``: always ``argmax Q``.
+    """
+
+    rule: Literal["epsilon_greedy", "greedy"] = "epsilon_greedy"
+    epsilon: float = Field(0.05, ge=0.0, le=1.0)
+
+    def effective_epsilon(self) -> float:
+        return 0.0 if self.rule == "greedy" else self.epsilon
+
+
+class SimConfig(StrictModel):
+    """The simulated cell the online agent grasps in (see :class:`sslbench.sim.CollectConfig`)."""
+
+    objects: str = Field("10-12", description="objects per bin, N or LO-HI, from the online object set")
+    scene_set: Literal["online", "offline"] = "online"
+    resolution: int = Field(128, ge=16, le=512, description="heightmap cells per side")
+    camera_width: int = Field(320, ge=32, le=1280)
+    camera_height: int = Field(240, ge=24, le=960)
+    noise: bool = Field(False, description="depth noise on the rendered frames")
+
+    @field_validator("objects")
+    @classmethod
+    def _objects(cls, v: str) -> str:
+        from sslbench.sim.cell import parse_object_count
+
+        parse_object_count(v)
+        return v
+
+
+class OnlineConfig(StrictModel):
+    """Everything one online run needs; written fully resolved to ``RUN_DIR/config.json``."""
+
+    kind: Literal["online"] = "online"
+    init: str = Field(..., description="warm-start checkpoint (sslbench pretrain)")
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = Field(None, ge=1, description="torch intra-op threads; None leaves torch's default")
+    bins: int = Field(60, ge=1, description="episodes (bins) to run")
+    max_attempts_per_bin: int = Field(15, ge=1, le=15, description="an episode ends when clear or after this many")
+    train_steps_per_attempt: int = Field(10, ge=0, description="interleaved training steps after each attempt")
+    replay_capacity: int = Field(500, ge=1, description="replay buffer size (FIFO); also the PseudoLabeler's num_samples")
+    window: int = Field(15, ge=1, description="SR/BCR over the latest this many bins")
+    policy_net: Literal["ema", "train"] = Field("ema", description="the network that acts: the EMA or the trained one")
+    exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+    dataset: bool = Field(True, description="ingest the episode logs into RUN_DIR/dataset when the run ends")
+    network: NetworkConfig | None = Field(None, description="None: the checkpoint's (it must match it otherwise)")
+    optim: OptimConfig = Field(default_factory=lambda: OptimConfig(lr=1e-5))
+    augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    ssl: SSLConfig = Field(default_factory=SSLConfig)
+
+    def train_config(self, data: str = "online") -> TrainConfig:
+        """The :class:`TrainConfig` the shared training step (``Learner``, ``train_step``) reads."""
+        return TrainConfig(data=data, seed=self.seed, device=self.device, threads=self.threads,
+                           network=self.network or NetworkConfig(), optim=self.optim, augment=self.augment,
+                           ssl=self.ssl, init=self.init)
+
+
+#: config keys that may change when a run directory is resumed
+RESUMABLE_CHANGES = ("bins", "device", "threads", "dataset", "init")

@@ -1,0 +1,228 @@
+"""Online recipes: how to make the warm-start checkpoint, the online settings, and a grid of variants x seeds.
+
+A recipe has four parts::
+
+    pretrain:   # the warm start: made when `checkpoint` is missing (collect offline scenes, then pretrain)
+      checkpoint: runs/online-pretrain/pretrain.pt
+      collect: {out: datasets/online-pretrain, attempts: 300, scene_set: offline, objects: "4", ...}
+      train: {epochs: 100, network: {widths: [8, 16]}}       # sslbench.train.pretrain.PretrainConfig
+    online:     # a partial OnlineConfig: the defaults of every run (init is pretrain.checkpoint)
+      bins: 40
+      sim: {resolution: 32}
+    grid:       # the runner's grid (sslbench.runner.recipe): axes variant tau tau_lb soft contextual topk seed
+      axes: {seed: [0, 1]}
+      blocks:
+        - {name: "on", axes: {variant: ["on"]}}
+
+Relative paths are taken from the current directory. Runs are planned, named and identified with the
+runner's functions (``expand``, ``run_words``, ``run_id`` over the resolved OnlineConfig and the
+checkpoint's SHA-256) and executed by its engines (``sslbench.runner.ablate.execute``).
+
+Adapter (until the runner's worker can validate a config model other than TrainConfig): the planned
+run's ``config`` is its TrainConfig view (what the worker validates), and the full OnlineConfig is written
+to ``RUN_DIR/online.json`` before execution; :func:`run_task` (the worker's train function) reads it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import Field
+
+from sslbench.config import StrictModel, validate
+from sslbench.errors import UserError
+from sslbench.online.config import OnlineConfig
+from sslbench.runner.recipe import Grid
+
+SPEC_FILE = "online.json"
+TRAIN_FN = "sslbench.online.recipe:run_task"
+
+
+class PretrainSpec(StrictModel):
+    checkpoint: str = Field(..., description="the warm-start checkpoint; made when missing")
+    collect: dict[str, Any] | None = Field(None, description="sslbench.sim.CollectConfig of the offline data (with out)")
+    train: dict[str, Any] = Field(default_factory=dict, description="sslbench.train.pretrain.PretrainConfig without data/out")
+
+
+class OnlineRecipe(StrictModel):
+    description: str = ""
+    pretrain: PretrainSpec
+    online: dict[str, Any] = Field(default_factory=dict, description="partial OnlineConfig: defaults of every run")
+    grid: Grid = Field(default_factory=Grid)
+
+
+def load_online_recipe(path: str | Path) -> OnlineRecipe:
+    """Read and validate an online recipe; every problem is a one-line :class:`UserError`."""
+    from sslbench.runner.recipe import Axes, Block
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"recipe {str(path)!r} not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise UserError(f"recipe {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
+    where = f"recipe {path}"
+    if not isinstance(data, dict):
+        raise UserError(f"{where}: expected a mapping with pretrain, online and grid")
+    grid = data.get("grid")
+    if isinstance(grid, dict):  # entries of lists first, so a misspelt key there gets its nearest valid key
+        for i, b in enumerate(grid.get("blocks") or []):
+            validate(Block, b, where=f"{where} grid.blocks[{i}]")
+        for part in ("include", "exclude"):
+            for i, a in enumerate(grid.get(part) or []):
+                validate(Axes, a, where=f"{where} grid.{part}[{i}]")
+    recipe = validate(OnlineRecipe, data, where=where)
+    if "init" in recipe.online:
+        raise UserError(f"{where}: online.init is set from pretrain.checkpoint; remove it")
+    for key in ("data", "out"):
+        if key in recipe.pretrain.train:
+            raise UserError(f"{where}: pretrain.train.{key} is set from pretrain.collect.out / checkpoint; remove it")
+    if recipe.pretrain.collect is not None and "out" not in recipe.pretrain.collect:
+        raise UserError(f"{where}: pretrain.collect needs out (the offline dataset's path)")
+    base_config(recipe, where=where)
+    from sslbench.runner.recipe import expand
+
+    for p in expand(recipe):  # type: ignore[arg-type]  (expand reads only .grid)
+        if "train_size" in p.values:
+            raise UserError(f"{where}: grid axis train_size does not apply to online runs; remove it")
+    return recipe
+
+
+def recipe_hash(recipe: OnlineRecipe) -> str:
+    import json
+
+    text = json.dumps(recipe.model_dump(mode="json"), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def checkpoint_path(recipe: OnlineRecipe) -> Path:
+    return Path(recipe.pretrain.checkpoint).expanduser().absolute()
+
+
+def base_config(recipe: OnlineRecipe, where: str = "recipe", device: str | None = None) -> OnlineConfig:
+    data = dict(recipe.online, init=str(checkpoint_path(recipe)))
+    if device:
+        data["device"] = device
+    return validate(OnlineConfig, data, where=f"{where} online")
+
+
+def apply_online_point(base: OnlineConfig, values: dict[str, Any]) -> OnlineConfig:
+    """The OnlineConfig of one grid point, through the runner's own axis mapping (``apply_point``)."""
+    from sslbench.runner.recipe import apply_point
+
+    tc = apply_point(base.train_config(), values)
+    data = base.model_dump()
+    data.update(ssl=tc.ssl.model_dump(), seed=tc.seed)
+    return validate(OnlineConfig, data, where="grid point")
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- warm start
+
+def pretrain_configs(recipe: OnlineRecipe):
+    """(CollectConfig or None, PretrainConfig) of the recipe's warm start."""
+    from sslbench.sim.collect import CollectConfig
+    from sslbench.train.pretrain import PretrainConfig
+
+    spec = recipe.pretrain
+    ccfg = validate(CollectConfig, spec.collect, where="recipe pretrain.collect") if spec.collect else None
+    data = str(ccfg.out) if ccfg else None
+    if data is None:
+        raise UserError(f"warm-start checkpoint {spec.checkpoint} is missing and the recipe has no pretrain.collect")
+    pcfg = validate(PretrainConfig, {**spec.train, "data": data, "out": str(checkpoint_path(recipe))},
+                    where="recipe pretrain.train")
+    return ccfg, pcfg
+
+
+def prepare_checkpoint(recipe: OnlineRecipe, progress: bool = True, log=print) -> str:
+    """Make the warm-start checkpoint when missing (collect, resumable; then pretrain); return its hash."""
+    from sslbench.runner.store import RunLock
+
+    ckpt = checkpoint_path(recipe)
+    if not ckpt.exists():
+        ccfg, pcfg = pretrain_configs(recipe)
+        with RunLock(ckpt.parent) as lock:
+            if not lock.acquire():
+                raise UserError(f"another process is making the warm-start checkpoint {ckpt}; wait for it and rerun")
+            if not ckpt.exists():
+                from sslbench.sim.collect import collect
+                from sslbench.train.pretrain import pretrain
+
+                log(f"warm start: collecting {ccfg.attempts} offline attempts into {ccfg.out}")
+                collect(ccfg, progress=progress)
+                log(f"warm start: pretraining {pcfg.epochs} epochs -> {ckpt}")
+                pretrain(pcfg, progress=progress)
+    return file_sha256(ckpt)
+
+
+# ---------------------------------------------------------------- plan
+
+def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | Path, fingerprint: str | None,
+                only: str | None = None, device: str | None = None):
+    """Every run (``--only`` applied) as the runner's PlannedRun, seed-major.
+
+    Returns (runs, {run_id: OnlineConfig}, points in the grid)."""
+    from sslbench.runner.only import parse_only
+    from sslbench.runner.recipe import axes_of, expand, run_words
+    from sslbench.runner.store import PlannedRun, run_id
+    from sslbench.runner.worker import git_commit
+
+    keep = parse_only(only)
+    base = base_config(recipe, where=f"recipe {recipe_path}", device=device)
+    points = expand(recipe)  # type: ignore[arg-type]
+    meta = {"recipe": str(recipe_path), "recipe_hash": recipe_hash(recipe), "dataset_fingerprint": fingerprint,
+            "warm_start": str(checkpoint_path(recipe)), "git_commit": git_commit(), "kind": "online"}
+    runs, specs = [], {}
+    for point in points:
+        cfg = apply_online_point(base, point.values)
+        axes = axes_of(cfg.train_config())
+        axes.pop("train_size", None)
+        if not keep(axes):
+            continue
+        rid = run_id(cfg.model_copy(update={"init": "warm-start"}), fingerprint or "pending")
+        if rid in specs:
+            continue
+        specs[rid] = cfg
+        name = f"online-{run_words(point.values)}-{rid}"
+        run_dir = Path(runs_dir) / name
+        runs.append(PlannedRun(run_id=rid, name=name, block=point.block, axes=axes,
+                               config=cfg.train_config(str(run_dir / "dataset")).model_dump(mode="json"),
+                               run_dir=str(run_dir), meta=meta))
+    seeds = sorted({r.axes["seed"] for r in runs})
+    runs.sort(key=lambda r: seeds.index(r.axes["seed"]))
+    return runs, specs, len(points)
+
+
+def write_specs(runs, specs: dict[str, OnlineConfig]) -> None:
+    """The adapter: each run's full OnlineConfig in RUN_DIR/online.json, read by :func:`run_task`."""
+    from sslbench.atomic import write_json
+
+    for r in runs:
+        if not r.done:
+            write_json(Path(r.run_dir) / SPEC_FILE, specs[r.run_id].model_dump(mode="json"))
+
+
+def run_task(cfg, run_dir: str | Path, progress: bool = False) -> dict:
+    """The worker's train function: ``cfg`` is the run's TrainConfig view; the run is RUN_DIR/online.json."""
+    import json
+
+    from sslbench.online.loop import run_online
+
+    spec = Path(run_dir) / SPEC_FILE
+    if not spec.is_file():
+        raise UserError(f"{spec} is missing; plan the run with sslbench online")
+    online = validate(OnlineConfig, json.loads(spec.read_text()), where=str(spec))
+    online = online.model_copy(update={"threads": cfg.threads, "device": cfg.device})
+    return run_online(online, run_dir, progress=progress)
