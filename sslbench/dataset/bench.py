@@ -52,19 +52,18 @@ def run(quick: bool) -> list[Figure]:
     from sslbench.dataset.reader import load_split
     from sslbench.dataset.splits import make_split
 
-    clean_episodes = 10 if quick else LOAD_ATTEMPTS // ATTEMPTS_PER_EPISODE
+    clean_episodes = 5 if quick else LOAD_ATTEMPTS // ATTEMPTS_PER_EPISODE
     copies = LOAD_ATTEMPTS // (clean_episodes * ATTEMPTS_PER_EPISODE)
     noisy_episodes = 2 if quick else 10
     with tempfile.TemporaryDirectory(prefix="sslbench-bench-dataset-") as tmp:
         clean = Path(tmp) / "clean"
-        single = Path(tmp) / "single"
         noisy = Path(tmp) / "noisy"
-        n_single = write_dataset(single, clean_episodes, 0, None)
-        figures = [bytes_figure("dataset.bytes_per_attempt", single, n_single, True)]
-        n_noisy = write_dataset(noisy, noisy_episodes, 1, NOISE)
-        figures.append(bytes_figure("dataset.bytes_per_attempt_noisy", noisy, n_noisy, False))
         n = write_dataset(clean, clean_episodes, 0, None, copies=copies)
         make_split(clean, train=LOAD_ATTEMPTS, eval=0, seed=0)
+        # every attempt is stored on its own, so copies take as much room as distinct attempts
+        figures = [bytes_figure("dataset.bytes_per_attempt", clean, n, True)]
+        n_noisy = write_dataset(noisy, noisy_episodes, 1, NOISE)
+        figures.append(bytes_figure("dataset.bytes_per_attempt_noisy", noisy, n_noisy, False))
         start = time.perf_counter()
         tensors = load_split(clean, "train")
         seconds = time.perf_counter() - start

@@ -430,8 +430,13 @@ class DatasetStore:
     # ----------------------------------------------------------------- splits
     def write_split(self, name: str, indices: np.ndarray, info: dict, neg_image: np.ndarray | None = None,
                     neg_pixels: np.ndarray | None = None, neg_actions: np.ndarray | None = None) -> None:
-        """Store split ``name`` (arrays first, then its registry entry)."""
+        """Store split ``name``: unregister the old one, write the arrays, then register the new one.
+
+        A crash in between leaves the dataset without that split, never with a half-written one.
+        """
         self._require_append()
+        if name in self.splits:
+            self._commit(splits={k: v for k, v in self.splits.items() if k != name})
         neg_image = np.zeros(0, np.int64) if neg_image is None else neg_image
         neg_pixels = np.zeros((0, 2), np.int32) if neg_pixels is None else neg_pixels
         neg_actions = np.zeros((0, 3), np.float32) if neg_actions is None else neg_actions
