@@ -59,11 +59,13 @@ def prepare_dataset(recipe: Recipe, train_size: int, progress: bool = True) -> s
     store = DatasetStore.open(path) if path.exists() else None
     if store is None or store.get_attr(SPLIT_ATTR) is None:
         if spec.collect is not None and (store is None or store.get_attr("sslbench.runner.collected") is None):
-            from sslbench.config import validate
-            from sslbench.sim import CollectConfig, collect
+            import importlib
 
-            cfg = validate(CollectConfig, {"out": str(path), **spec.collect}, where="recipe dataset.collect")
-            collect(cfg, progress=progress)
+            from sslbench.config import validate
+
+            sim = importlib.import_module("sslbench.sim.collect")  # the module, not the package's lazy names
+            cfg = validate(sim.CollectConfig, {"out": str(path), **spec.collect}, where="recipe dataset.collect")
+            sim.collect(cfg, progress=progress)
             DatasetStore.open(path, mode="a").set_attr("sslbench.runner.collected", True)
         elif store is None:
             raise UserError(f"dataset {str(path)!r} not found and the recipe has no dataset.collect settings")
