@@ -4,6 +4,7 @@ truncated and corrupt logs, bad inputs, and the ``sslbench ingest`` command."""
 import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,18 +145,39 @@ def test_truncated_at_several_offsets_recovers_complete_episodes(tmp_path):
             assert not out.exists()  # nothing half-written
 
 
+KILLED_WRITER = """
+import os, signal, sys
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_ingest import BOUNDS, PS, camera
+from sslbench.ingest.synthetic import render
+from sslbench.logger import GraspLogger
+intr, ext, cam = camera()
+color, depth = render(intr, ext, [])
+rng = np.random.default_rng(0)
+noisy = lambda: rng.integers(0, 255, color.shape, dtype=np.uint8)  # incompressible: chunks reach the disk
+log = GraspLogger({path!r}, camera=cam, bounds=BOUNDS, pixel_size=PS, chunk_size=2048)
+for e in range(3):
+    log.begin_episode(noisy(), depth)
+    for k in range(2):
+        log.attempt(noisy(), depth, [0.1, 0.1, 0.0], [0.0, 0.0, 0.0], True)
+    if e < 2:
+        log.end_episode()
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
 def test_killed_process_leaves_ingestible_log(tmp_path):
-    path = tmp_path / "k.mcap"
-    _, _, log = make_log(path, episodes=2, attempts=2, close=False)
-    intr, ext, _ = camera()
-    log.begin_episode(*render(intr, ext, []))
-    log.attempt(*render(intr, ext, []), [0.1, 0.1, 0], [0, 0, 0], True)
-    log._writer.flush()  # the partial episode reached the disk, then the process died (no summary)
-    killed = tmp_path / "killed.mcap"
-    shutil.copy(path, killed)
-    log.close()
-    report = ingest_logs([killed], tmp_path / "data", resolution=RES)
-    assert report.episodes_added == 2 and report.attempts_dropped == 1 and report.exit_code == 1
+    import subprocess
+    import sys
+
+    path = tmp_path / "killed.mcap"
+    code = KILLED_WRITER.format(tests=str(Path(__file__).parent), path=str(path))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
+    assert proc.returncode == -9, proc.stderr.decode()[-500:]
+    report = ingest_logs([path], tmp_path / "data", resolution=RES)
+    assert report.episodes_added == 2 and report.attempts_added == 4
+    assert report.dropped and "mid-episode" in report.dropped[0].reason and report.exit_code == 1
 
 
 def test_corrupt_chunk_in_the_middle_keeps_the_other_episodes(tmp_path):
