@@ -55,7 +55,7 @@ def gt_agreement(scenes: int, samples: int, resolution: int = 64) -> tuple[float
 def run(quick: bool) -> list[Figure]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with tempfile.TemporaryDirectory(prefix="sslbench-sim-") as tmp:
-        s = collection_speed(20 if quick else 150, Path(tmp))
+        s = collection_speed(30 if quick else 300, Path(tmp))
     rate = s["new_attempts"] / s["wall_time_s"]
     cpu_rate = s["new_attempts"] / s["cpu_s"] if s["cpu_s"] > 0 else float("nan")
     agree, checked = gt_agreement(*((2, 10) if quick else (10, 20)))

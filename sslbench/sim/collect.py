@@ -97,12 +97,11 @@ def log_paths(log_dir: Path, index: int) -> tuple[Path, Path]:
 def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None) -> dict:
     """Simulate episode ``index`` (at most ``cap`` attempts), log it to its MCAP file, return its summary."""
     from sslbench.geometry import pixel_to_world
-    from sslbench.ingest.heightmap import normals_from_height, project
     from sslbench.logger import CameraInfo, GraspLogger
     from sslbench.sim import camera as cam_mod
     from sslbench.sim import cell as cell_mod
     from sslbench.sim.groundtruth import ground_truth_maps
-    from sslbench.sim.policies import Observation, make_policy
+    from sslbench.sim.policies import make_policy
     from sslbench.sim.suction import attempt
 
     t0 = time.perf_counter()
@@ -140,16 +139,16 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None) -> dict:
                 if not cell.objects:
                     break
                 color, depth = frame()
-                color_hm, height_hm = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, pixel_size)
-                obs = Observation(color_hm, height_hm, normals_from_height(height_hm, pixel_size), pixel_size)
+                obs = observe(color, depth, cam, bounds, pixel_size)
                 gt = ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction) if cfg.with_gt() else (None, None)
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
-                target = np.array([xy[0], xy[1], bounds[2, 0] + height_hm[choice.pixel]])
+                target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point
                 pick = attempt(cell, target, np.asarray(choice.euler, dtype=np.float64), cfg.suction)
                 extras = {"object": pick.object_name, "reason": pick.reason, "policy": cfg.policy,
                           "score": None if np.isnan(choice.score) else round(float(choice.score), 6),
-                          "explored": bool(choice.explored), "objects_left": len(cell.objects)}
+                          "explored": bool(choice.explored), "objects_left": len(cell.objects),
+                          "contact": [round(float(v), 6) for v in pick.contact]}
                 log.attempt(color, depth, target, choice.euler, pick.success, pixel=choice.pixel,
                             gt_q=gt[0], gt_action=gt[1], **extras)
                 outcomes.append({"success": bool(pick.success), "reason": pick.reason})
@@ -167,9 +166,22 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None) -> dict:
     return summary
 
 
+def observe(color: np.ndarray, depth: np.ndarray, cam, bounds: np.ndarray, pixel_size: float):
+    """The heightmap state a policy sees, made by the same projection as ingest."""
+    from sslbench.ingest.heightmap import normals_from_height, project
+    from sslbench.sim.policies import Observation
+
+    color_hm, height_hm = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, pixel_size)
+    return Observation(color_hm, height_hm, normals_from_height(height_hm, pixel_size), pixel_size)
+
+
 def _worker_episode(cfg_json: str, index: int, cap: int) -> dict:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    return run_episode(CollectConfig.model_validate_json(cfg_json), index, cap)
+    cfg = CollectConfig.model_validate_json(cfg_json)
+    if cfg.policy.startswith("model:"):
+        import torch
+
+        torch.set_num_threads(1)  # one core per worker
+    return run_episode(cfg, index, cap)
 
 
 # -- the main process ---------------------------------------------------------------------------------
