@@ -235,9 +235,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     from sslbench.sim.policies import make_policy
 
     t0 = time.perf_counter()
+    policy = make_policy(cfg.policy, cfg.epsilon)  # a bad checkpoint path fails here, before anything is written
     cfg.log_dir().mkdir(parents=True, exist_ok=True)
     check_settings(cfg)
-    policy = make_policy(cfg.policy, cfg.epsilon) if cfg.workers == 1 else None  # fail early on a bad path
     done = finished_episodes(cfg)
     for s in done:  # logs finished by an interrupted run
         ingest_episode(cfg, s)
