@@ -5,7 +5,7 @@ import pytest
 
 from sslbench.errors import UserError
 from sslbench.geometry import world_to_pixel
-from sslbench.ingest.heightmap import heightmap_shape, normals_from_height, project
+from sslbench.ingest.heightmap import heightmap_shape, nearest_fill, normals_from_height, project
 from sslbench.ingest.synthetic import look_down_camera, render
 
 BOUNDS = np.array([[0.0, 0.32], [0.0, 0.32], [0.0, 0.3]])
@@ -63,3 +63,17 @@ def test_normals_of_a_slope_point_uphill_negative_x():
     assert np.allclose(n[5, 5], expect, atol=1e-5)
     slope_y = np.tile((np.arange(10, dtype=np.float32) * ps)[:, None], (1, 20))
     assert normals_from_height(slope_y, ps)[5, 5, 1] < -0.5
+
+
+def test_nearest_fill_takes_a_nearest_observed_cell():
+    rng = np.random.default_rng(3)
+    observed = rng.random((12, 15)) < 0.2
+    values = np.arange(observed.size, dtype=np.float32).reshape(observed.shape)  # value = own flat index
+    (filled,) = nearest_fill([values], observed)
+    obs_rc = np.argwhere(observed)
+    rows, cols = np.indices(observed.shape)
+    src = filled.astype(int)
+    src_r, src_c = np.divmod(src, observed.shape[1])
+    assert observed[src_r, src_c].all() and np.array_equal(filled[observed], values[observed])
+    best = np.min(np.hypot(rows[..., None] - obs_rc[:, 0], cols[..., None] - obs_rc[:, 1]), axis=-1)
+    assert np.allclose(np.hypot(src_r - rows, src_c - cols), best)

@@ -11,16 +11,16 @@ Conventions (see :mod:`sslbench.geometry`):
 * Height is metres above ``z0``; in each cell the highest point wins and gives the cell its colour.
 
 Cells that no point falls into (occlusion, depth holes, a camera coarser than the heightmap) take the
-height and colour of the nearest observed cell (Euclidean distance in cells, exact, via
-``scipy.ndimage.distance_transform_edt``). A frame with no point inside the bounds gives a flat zero map.
+height and colour of the nearest observed cell (Euclidean distance in cells, OpenCV's distance
+transform). A frame with no point inside the bounds gives a flat zero map.
 """
 
 from __future__ import annotations
 
 from typing import Mapping
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from sslbench.errors import UserError
 
@@ -60,11 +60,17 @@ def world_points(depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics)
 
 
 def nearest_fill(maps: list[np.ndarray], observed: np.ndarray) -> list[np.ndarray]:
-    """Fill the cells where ``observed`` is False with the values of the nearest observed cell."""
+    """Fill the cells where ``observed`` is False with the values of the nearest observed cell.
+
+    OpenCV's distance transform with per-pixel labels (L2, 5x5 mask) labels every cell with its
+    nearest observed cell, numbered in row-major order from 1.
+    """
     if observed.all() or not observed.any():
         return maps
-    rows, cols = ndimage.distance_transform_edt(~observed, return_distances=False, return_indices=True)
-    return [m[rows, cols] for m in maps]
+    _, labels = cv2.distanceTransformWithLabels((~observed).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    nearest = np.flatnonzero(observed)[labels.ravel() - 1]
+    return [m.reshape(observed.size, *m.shape[2:])[nearest].reshape(m.shape) for m in maps]
 
 
 def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics,
