@@ -36,24 +36,47 @@ class SplitTensors:
         return int(self.states.shape[0])
 
 
-def fill_states(store: DatasetStore, indices: np.ndarray, out: np.ndarray) -> None:
-    """Decode attempts ``indices`` into ``out`` (N, 7, H, W) float32, block by block."""
+def fill_states(store: DatasetStore, indices: np.ndarray, out: np.ndarray, threads: int | None = None) -> None:
+    """Decode attempts ``indices`` into ``out`` (N, 7, H, W) float32, blocks in parallel threads.
+
+    Reading, Blosc decoding and the numpy conversions release the GIL; blocks write disjoint rows.
+    ``threads`` defaults to torch's intra-op thread count (at most 4).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+
+    starts = range(0, len(indices), BLOCK)
+    workers = max(1, min(len(starts), threads or min(4, torch.get_num_threads())))
+    if workers == 1:
+        for start in starts:
+            fill_block(store, indices[start:start + BLOCK], out[start:start + BLOCK])
+        return
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(lambda start: fill_block(store, indices[start:start + BLOCK], out[start:start + BLOCK]),
+                      starts))
+
+
+def fill_block(store: DatasetStore, idx: np.ndarray, view: np.ndarray) -> None:
+    """Decode attempts ``idx`` into ``view`` (len(idx), 7, H, W)."""
     st = store.meta.storage
-    for start in range(0, len(indices), BLOCK):
-        idx = indices[start:start + BLOCK]
-        view = out[start:start + len(idx)]
-        np.multiply(store.read_rows("color", idx), np.float32(1.0 / 255.0), out=view[:, 0:3])
-        normals = view[:, 3:6]
-        normals[:] = store.read_rows("normals", idx)
-        if st.normals == "int8":
-            length = np.sqrt(np.einsum("bchw,bchw->bhw", normals, normals))
-            normals /= np.maximum(length, np.float32(1e-6))[:, None]
-        height = store.read_rows("height", idx)
-        if st.height == "uint16":
-            np.multiply(height, np.float32(st.height_step_m), out=view[:, 6])
-            view[:, 6] -= np.float32(st.height_offset_m)
-        else:
-            view[:, 6] = height
+    np.multiply(store.read_rows("color", idx), np.float32(1.0 / 255.0), out=view[:, 0:3])
+    normals = view[:, 3:6]
+    np.copyto(normals, store.read_rows("normals", idx), casting="unsafe")
+    if st.normals == "int8":  # renormalize: 1 / |n| per pixel, in place
+        inv = np.square(normals[:, 0])
+        inv += np.square(normals[:, 1])
+        inv += np.square(normals[:, 2])
+        np.sqrt(inv, out=inv)
+        np.maximum(inv, np.float32(1e-6), out=inv)
+        np.reciprocal(inv, out=inv)
+        normals *= inv[:, None]
+    height = store.read_rows("height", idx)
+    if st.height == "uint16":
+        np.multiply(height, np.float32(st.height_step_m), out=view[:, 6])
+        view[:, 6] -= np.float32(st.height_offset_m)
+    else:
+        view[:, 6] = height
 
 
 def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | None = None) -> SplitTensors:

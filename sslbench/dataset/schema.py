@@ -92,7 +92,7 @@ class StorageMeta(StrictModel):
     height_step_m: float = Field(1e-4, gt=0, le=1e-3, description="uint16 step; error <= step / 2 <= 0.5 mm")
     height_offset_m: float = Field(0.1, ge=0, description="lowest storable height is -offset")
     normals: Literal["int8", "float32"] = "int8"
-    zstd_level: int = Field(5, ge=1, le=9)
+    zstd_level: int = Field(3, ge=1, le=9, description="Blosc/zstd level of every array")
 
 
 def _now() -> str:
