@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., help="MCAP logs written by GraspLogger (or ROS 2 bags with --ros2); a directory means its *.mcap."),
+    logs: List[Path] = typer.Argument(..., metavar="LOG", help="MCAP logs written by GraspLogger (or ROS 2 bags with --ros2); a directory means its *.mcap."),
     out: Path = typer.Option(..., "--out", help="Dataset store to create or append to."),
     resolution: int = typer.Option(128, "--resolution", help="Heightmap cells along the longer side of the bounds."),
     bounds: str = typer.Option(None, "--bounds", help="x0,x1,y0,y1,z0,z1 in metres (default: the log's)."),

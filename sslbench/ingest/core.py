@@ -337,19 +337,13 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
 
 
 class _Bar:
-    """A rich progress bar over attempts (silent when ``enabled`` is False)."""
+    """A rich progress bar over attempts, started at the first log (silent when ``enabled`` is False)."""
 
     def __init__(self, enabled: bool):
         self.enabled = enabled
         self.progress = None
 
     def __enter__(self) -> "_Bar":
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                     TextColumn("attempts"), TimeElapsedColumn(), transient=False)
-            self.progress.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
@@ -357,7 +351,15 @@ class _Bar:
             self.progress.__exit__(*exc)
 
     def add(self, name: str, total: int | None):
-        return self.progress.add_task(f"ingest {name}", total=total) if self.progress else None
+        if not self.enabled:
+            return None
+        if self.progress is None:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                     TextColumn("attempts"), TimeElapsedColumn())
+            self.progress.__enter__()
+        return self.progress.add_task(f"ingest {name}", total=total)
 
     def advance(self, task, n: int) -> None:
         if self.progress is not None:
