@@ -58,7 +58,7 @@ def run(quick: bool) -> list[Figure]:
         s = collection_speed(30 if quick else 300, Path(tmp))
     rate = s["new_attempts"] / s["wall_time_s"]
     cpu_rate = s["new_attempts"] / s["cpu_s"] if s["cpu_s"] > 0 else float("nan")
-    agree, checked = gt_agreement(*((2, 10) if quick else (10, 20)))
+    agree, checked = gt_agreement(*((6, 10) if quick else (10, 20)))
     sr = s["success_rate"]
     return [
         Figure("sim.attempts_per_s_per_core", round(rate, 2), "attempts/s", ">= 5", rate >= 5.0,

@@ -5,8 +5,8 @@ mask), its point and its normal. The action map is the head-on approach to that 
 (``normal_to_euler(n)``, the paper's "negative surface normal"), and the Q map is the seal rule of
 :mod:`sslbench.sim.suction` evaluated for that action at every pixel at once (batched rays), times the
 peel-torque test of the object's weight about the contact. So ``q = 1`` where a suction cup approaching
-head-on would seal on a movable object and could hold it; 0 elsewhere (floor, wall, edges, curved or
-steep patches).
+head-on would seal on a movable object and could hold it, on a surface at most ``GT_MAX_TILT_DEG``
+from horizontal; 0 elsewhere (floor, wall, edges, curved or steep patches).
 
 :func:`agreement` validates the maps against actual simulated attempts (seal, lift, hold) executed with
 the ground-truth action at sampled object pixels, from the camera heightmap as a policy would.
@@ -46,18 +46,15 @@ def top_surface(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[
     return TopSurface(body.reshape(h, w), pos.reshape(h, w, 3), nrm.reshape(h, w, 3))
 
 
-GT_RIM_MARGIN = 1.5  # the ground truth tests the seal with a rim this much wider than the cup's
-GT_MAX_TILT_DEG = 40.0  # and calls surfaces steeper than this ungraspable
+GT_MAX_TILT_DEG = 40.0  # the ground truth calls surfaces steeper than this ungraspable
 
 
 def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[int, int],
-                      cfg: SuctionConfig, rim_margin: float = GT_RIM_MARGIN,
-                      max_tilt_deg: float = GT_MAX_TILT_DEG) -> tuple[np.ndarray, np.ndarray]:
+                      cfg: SuctionConfig, max_tilt_deg: float = GT_MAX_TILT_DEG) -> tuple[np.ndarray, np.ndarray]:
     """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene.
 
-    The map is conservative where the outcome hangs on millimetres: it tests the seal with a rim
-    ``rim_margin`` times wider than the cup (a patch that only just fits the cup is lost to the
-    heightmap's quantisation in a real attempt) and refuses surfaces tilted more than ``max_tilt_deg``.
+    Surfaces tilted more than ``max_tilt_deg`` from horizontal count as ungraspable: on a steep facet a
+    real attempt's point, taken from the quantised heightmap, slides off the facet that the ray found.
     """
     surf = top_surface(cell, bounds, pixel_size, shape)
     action = normal_to_euler(surf.normal)
@@ -66,8 +63,7 @@ def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: 
     upright = surf.normal.reshape(-1, 3)[:, 2] >= np.cos(np.radians(max_tilt_deg))
     candidates = np.flatnonzero(np.isin(bodies, movable_bodies(cell)) & upright)  # a movable object's top
     if candidates.size:
-        wide = cfg.model_copy(update={"cup_radius": cfg.cup_radius * rim_margin})
-        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], wide)
+        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], cfg)
         q[candidates] = seal.ok & (peel_torques(cell, seal.body, seal.contact) <= cfg.max_torque)
     return q.reshape(shape).astype(np.float32), action.astype(np.float32)
 
