@@ -223,3 +223,19 @@ def test_synthetic_dataset_is_deterministic_and_learnable(tmp_path):
 
             assert -approach_direction(att.euler) @ att.normals[r, c] > math.cos(math.radians(21))
     assert sa.meta.source.kind == "simulation" and sa.meta.resolution == [32, 32]
+
+
+def test_damaged_files_are_user_errors(tmp_path):
+    import shutil
+
+    data = make_synthetic_dataset(tmp_path / "ds", episodes=2, attempts_per_episode=2, resolution=8, seed=0)
+    missing, truncated = tmp_path / "missing", tmp_path / "truncated"
+    shutil.copytree(data, missing)
+    shutil.rmtree(missing / "attempts" / "normals")
+    with pytest.raises(UserError, match="array attempts/normals is missing"):
+        DatasetStore.open(missing)
+    shutil.copytree(data, truncated)
+    chunk = truncated / "attempts" / "color" / "c.3.0.0.0"
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    with pytest.raises(UserError, match="chunk of row 3 is corrupt"):
+        validate_store(truncated)

@@ -127,6 +127,7 @@ class DatasetStore:
         self.meta: DatasetMeta = validate_model(DatasetMeta, self._info["meta"], where=f"{path}: meta")
         self._attempts = _ArrayCache(group["attempts"])
         self._episodes = _ArrayCache(group["episodes"])
+        self._open_arrays()
         e = self.num_episodes
         ids = self._episodes["id"][:e] if e else []
         self._episode_ids: list[str] = [str(s) for s in ids]
@@ -179,11 +180,21 @@ class DatasetStore:
         read_root_attrs(p)
         try:
             group = zarr.open_group(str(p), mode="r" if mode == "r" else "r+")
-            for name in ("attempts", "episodes"):
-                group[name]
-        except (KeyError, FileNotFoundError, ValueError, OSError) as exc:
+            store = cls(p, group, mode)
+        except UserError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - any damage to the zarr layout is the user's file
             raise UserError(f"{p}: not a complete sslbench dataset ({type(exc).__name__}: {exc})") from None
-        return cls(p, group, mode)
+        return store
+
+    def _open_arrays(self) -> None:
+        """Open every array a store has (reading its metadata), so damage shows at open time."""
+        for group, names in (("attempts", self.attempt_array_names()), ("episodes", EPISODE_ARRAYS)):
+            for name in names:
+                try:
+                    self._arrays(group)[name]
+                except KeyError:
+                    raise UserError(f"{self.path}: array {group}/{name} is missing") from None
 
     # ----------------------------------------------------------------- sizes and metadata
     @property
@@ -568,7 +579,10 @@ class DirectChunks:
             except FileNotFoundError:  # zarr skips chunks that equal the fill value
                 out[j] = self.fill
                 continue
-            out[j] = np.frombuffer(self.codec.decode(raw), dtype=self.dtype).reshape(self.tail)
+            try:
+                out[j] = np.frombuffer(self.codec.decode(raw), dtype=self.dtype).reshape(self.tail)
+            except (RuntimeError, ValueError) as exc:
+                raise UserError(f"{self.path(i)}: chunk of row {int(i)} is corrupt ({exc})") from None
         return out
 
     def write(self, start: int, values: np.ndarray) -> None:

@@ -54,6 +54,8 @@ def check_layout(store: DatasetStore) -> None:
             arr = store.raw_array(group, name)
         except KeyError:
             raise UserError(f"{store.path}: array {group}/{name} is missing") from None
+        except Exception as exc:  # noqa: BLE001 - unreadable metadata
+            raise UserError(f"{store.path}: array {group}/{name} is unreadable ({type(exc).__name__})") from None
         if tuple(arr.shape[1:]) != tail:
             raise UserError(f"{store.path}: {group}/{name} has rows of shape {tuple(arr.shape[1:])}, "
                             f"expected {tail} (resolution {store.shape[0]}x{store.shape[1]})")
@@ -120,6 +122,7 @@ def check_values(store: DatasetStore) -> None:
     for start in range(0, n, BLOCK):
         idx = np.arange(start, min(n, start + BLOCK))
         where = attempt_namer(store, start)
+        store.read_rows("color", idx)  # decodes every chunk: a damaged file is an error
         checks.check_heights(where, decode_height(store.read_rows("height", idx), st), st)
         normals = decode_normals(store.read_rows("normals", idx).transpose(0, 2, 3, 1), st)
         checks.check_normals(where, normals)
