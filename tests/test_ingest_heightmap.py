@@ -6,7 +6,7 @@ import pytest
 from sslbench.errors import UserError
 from sslbench.geometry import world_to_pixel
 from sslbench.ingest.heightmap import heightmap_shape, nearest_fill, normals_from_height, project
-from sslbench.ingest.synthetic import look_down_camera, render
+from sslbench.ingest.synthetic import look_at_camera, look_down_camera, render
 
 BOUNDS = np.array([[0.0, 0.32], [0.0, 0.32], [0.0, 0.3]])
 PS = 0.005
@@ -77,3 +77,13 @@ def test_nearest_fill_takes_a_nearest_observed_cell():
     assert observed[src_r, src_c].all() and np.array_equal(filled[observed], values[observed])
     best = np.min(np.hypot(rows[..., None] - obs_rc[:, 0], cols[..., None] - obs_rc[:, 1]), axis=-1)
     assert np.allclose(np.hypot(src_r - rows, src_c - cols), best)
+
+
+def test_tilted_camera_sees_the_same_box_top():
+    intr, ext = look_at_camera(320, 240, 60.0, (0.16, -0.3, 0.6), (0.16, 0.16, 0.0))
+    box = scene()[2]
+    color, depth = render(intr, ext, [box])
+    chm, hhm = project(color, depth, intr, ext, BOUNDS, PS)
+    assert np.allclose(hhm[12:38, 21:29], 0.08, atol=1e-4)  # the top, seen obliquely
+    assert tuple(chm[25, 25]) == (200, 10, 20)
+    assert np.allclose(hhm[2:8, 40:60], 0.0, atol=1e-4)  # floor in front of the box

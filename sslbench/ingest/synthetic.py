@@ -24,6 +24,24 @@ def look_down_camera(width: int, height: int, fov_deg: float, position) -> tuple
     return intrinsics, ext
 
 
+def look_at_camera(width: int, height: int, fov_deg: float, position, target) -> tuple[dict, np.ndarray]:
+    """Intrinsics and camera-to-world extrinsics of a camera at ``position`` looking at ``target``.
+
+    Image right is horizontal (perpendicular to world z); the view must not be vertical.
+    """
+    intrinsics, _ = look_down_camera(width, height, fov_deg, position)
+    pos = np.asarray(position, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - pos
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    ext = np.eye(4)
+    ext[:3, :3] = np.stack([x, y, z], axis=1)
+    ext[:3, 3] = pos
+    return intrinsics, ext
+
+
 def random_boxes(rng: np.random.Generator, n: int, bounds, size=(0.03, 0.08), tall=(0.02, 0.08)) -> list[dict]:
     """``n`` random axis-aligned boxes ``{lo, hi, color}`` standing on the floor inside ``bounds``."""
     b = np.asarray(bounds, dtype=np.float64)
