@@ -94,8 +94,11 @@ def log_paths(log_dir: Path, index: int) -> tuple[Path, Path]:
 
 # -- one episode (runs in a worker) ------------------------------------------------------------------
 
-def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None) -> dict:
-    """Simulate episode ``index`` (at most ``cap`` attempts), log it to its MCAP file, return its summary."""
+def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attempt=None) -> dict:
+    """Simulate episode ``index`` (at most ``cap`` attempts), log it to its MCAP file, return its summary.
+
+    ``on_attempt(obs, choice, pick)``, when given, is called after each attempt is logged (online
+    learning trains there, between grasps)."""
     from sslbench.geometry import pixel_to_world
     from sslbench.logger import CameraInfo, GraspLogger
     from sslbench.sim import camera as cam_mod
@@ -152,6 +155,8 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None) -> dict:
                 log.attempt(color, depth, target, choice.euler, pick.success, pixel=choice.pixel,
                             gt_q=gt[0], gt_action=gt[1], **extras)
                 outcomes.append({"success": bool(pick.success), "reason": pick.reason})
+                if on_attempt is not None:
+                    on_attempt(obs, choice, pick)
             log.end_episode()
         cleared = not cell.objects
     finally:
