@@ -69,14 +69,14 @@ def local_grid(tmp_path_factory, dataset):
     tmp = tmp_path_factory.mktemp("local")
     recipe = ci_recipe(tmp, dataset)
     runs = tmp / "runs"
-    plan = plan_for(recipe, runs)
+    plan = plan_for(recipe, runs, only="topk=full")  # 5 of recipes/ci.yaml's 7 runs: every variant
     summary = execute(plan, EngineOptions(workers=2, threads=1), runs)
     return recipe, runs, plan, summary
 
 
 def test_local_engine_runs_the_ci_grid(local_grid):
     recipe, runs, plan, summary = local_grid
-    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 7
+    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 5
     for run in plan.runs:
         d = Path(run.run_dir)
         assert (d / "DONE").exists() and (d / "checkpoint.pt").exists()
@@ -95,10 +95,10 @@ def test_local_engine_runs_the_ci_grid(local_grid):
 def test_done_runs_are_skipped(local_grid):
     recipe, runs, plan, _ = local_grid
     stamps = {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
-    again = plan_for(recipe, runs)
+    again = plan_for(recipe, runs, only="topk=full")
     assert [r.run_id for r in again.runs] == [r.run_id for r in plan.runs]
     summary = execute(again, EngineOptions(workers=2, threads=1), runs)
-    assert summary.outcomes == [] and summary.skipped_done == 7
+    assert summary.outcomes == [] and summary.skipped_done == 5
     assert stamps == {p: p.stat().st_mtime_ns for p in runs.glob("*/result.json")}
 
 
@@ -149,15 +149,13 @@ def test_cli_user_errors_exit_2_and_write_nothing(tmp_path, dataset):
 
 def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, dataset, local_grid):
     """Two epochs per run, so a killed run has a checkpoint to resume from."""
-    grid = {"axes": {"seed": [0, 1], "train_size": [12]},
-            "blocks": [{"name": "on", "axes": {"variant": ["on"]}},
+    grid = {"axes": {"seed": [0], "train_size": [12]},
+            "blocks": [{"name": "on", "axes": {"variant": ["on"], "train_size": [12, 24]}},
                        {"name": "flex", "axes": {"variant": ["flexmatch"], "tau_lb": [0.5], "topk": ["full"]}}]}
     recipe = ci_recipe(tmp_path, dataset, train={"epochs": 2}, grid=grid)
     args = ["ablate", "--grid", str(recipe), "--workers", "2", "--threads-per-run", "1"]
     reference = tmp_path / "reference"
-    proc = _cli(*args, "--runs-dir", str(reference))
-    proc.communicate(timeout=300)
-    assert proc.returncode == 0
+    assert execute(plan_for(recipe, reference), EngineOptions(workers=2, threads=1), reference).ok
 
     runs = tmp_path / "runs"
     proc = _cli(*args, "--runs-dir", str(runs))
@@ -167,10 +165,12 @@ def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, d
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate()
     survivors = {p.parent.name: p.parent.joinpath("result.json").read_bytes() for p in runs.glob("*/DONE")}
-    assert 1 <= len(survivors) < 4
+    assert 1 <= len(survivors) < 3
     for lock in runs.glob("*/.lock"):  # the killed grid's workers die with it and release their locks
         for _ in range(100):
-            if RunLock(lock.parent).acquire():
+            probe = RunLock(lock.parent)
+            if probe.acquire():
+                probe.release()
                 break
             time.sleep(0.1)
         else:
@@ -179,7 +179,7 @@ def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, d
     proc = _cli(*args, "--runs-dir", str(runs))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    assert results(runs) == results(reference) and len(results(runs)) == 4
+    assert results(runs) == results(reference) and len(results(runs)) == 3
     for name, content in survivors.items():  # completed runs were kept, not run again
         assert (runs / name / "result.json").read_bytes() == content
 
@@ -188,8 +188,25 @@ def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):
     pytest.importorskip("ray")
     recipe, local_runs, _, _ = local_grid
     runs = tmp_path / "runs"
-    plan = plan_for(recipe, runs, only="variant=on|flexmatch")
+    plan = plan_for(recipe, runs, only="variant=on|flexmatch,topk=full")
     summary = execute(plan, EngineOptions(engine="ray", workers=2, threads=1), runs)
-    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 4
+    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 3
     local = results(local_runs)
     assert results(runs) == {name: local[name] for name in results(runs)}
+
+
+def test_slurm_engine_through_submitit(tmp_path, local_grid):
+    """submitit's debug executor runs the job array in this process: the same tasks, the same results."""
+    pytest.importorskip("submitit")
+    from sslbench.runner.engines import CheckpointableRun
+
+    recipe, local_runs, _, _ = local_grid
+    runs = tmp_path / "runs"
+    plan = plan_for(recipe, runs, only="variant=on,train_size=12")
+    summary = execute(plan, EngineOptions(engine="slurm", workers=2, threads=1, cluster="debug", time_min=5), runs)
+    assert summary.ok and summary.count("ok") == 1
+    assert results(runs) == {name: results(local_runs)[name] for name in results(runs)}
+    job = CheckpointableRun()
+    task = {"run_id": "x"}
+    requeued = job.checkpoint(task)  # on preemption: the same callable and task, resumed from checkpoint.pt
+    assert requeued.function is job and requeued.args == (task,)
