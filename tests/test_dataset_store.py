@@ -239,3 +239,14 @@ def test_damaged_files_are_user_errors(tmp_path):
     chunk.write_bytes(chunk.read_bytes()[:10])
     with pytest.raises(UserError, match="chunk of row 3 is corrupt"):
         validate_store(truncated)
+
+
+def test_attributes_of_two_handles_do_not_overwrite_each_other(tmp_path):
+    rng = np.random.default_rng(7)
+    first = new_store(tmp_path)
+    first.append_episode(random_episode(rng, "ep0"))
+    DatasetStore.open(tmp_path / "ds", mode="a").set_attr("ingest", [1])
+    first.append_episode(random_episode(rng, "ep1"))  # commits through the older handle
+    first.set_attr("runner", True)
+    back = DatasetStore.open(tmp_path / "ds")
+    assert back.get_attr("ingest") == [1] and back.get_attr("runner") is True and back.num_episodes == 2

@@ -22,7 +22,7 @@ from sslbench.dataset.store import (
     SMALL_CHUNK,
     SPLIT_ARRAYS,
     DatasetStore,
-    _create_array,
+    create_array,
     check_schema_version,
     direct_chunks,
     looks_like_hdf5,
@@ -47,7 +47,7 @@ def _write_dataset(group, name: str, store: DatasetStore, store_group: str, n: i
     ds = group.create_dataset(name, shape=(n, *arr.shape[1:]), dtype=dtype, chunks=chunks,
                               compression="gzip" if is_map and n else None, compression_opts=1 if is_map and n else None,
                               shuffle=bool(is_map and n))
-    for start, values in zip(range(0, n, BLOCK), store._blocks(store_group, name, n, BLOCK)):
+    for start, values in zip(range(0, n, BLOCK), store.blocks(store_group, name, n, BLOCK)):
         stop = start + len(values)
         if not isinstance(dtype, np.dtype):
             values = np.array([str(v) for v in values.tolist()], dtype=object)
@@ -67,8 +67,8 @@ def export_hdf5(path: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs["sslbench"] = json.dumps(store._info, sort_keys=True)
-            f.attrs["user"] = json.dumps(store._user, sort_keys=True)
+            f.attrs["sslbench"] = json.dumps(store.attributes["sslbench"], sort_keys=True)
+            f.attrs["user"] = json.dumps(store.attributes["user"], sort_keys=True)
             for group, names, n in (("attempts", store.attempt_array_names(), store.num_attempts),
                                     ("episodes", ("id", "scene_seed", "source_log", "first", "count",
                                                   "background_color", "background_height"), store.num_episodes)):
@@ -110,7 +110,7 @@ def _copy_group(f, store_group, group: str, n: int, where: Path, level: int) -> 
         dtype = str if is_string else ds.dtype
         tail = tuple(ds.shape[1:])
         chunk_rows = 1 if len(tail) >= 2 else SMALL_CHUNK
-        arr = _create_array(store_group, name, tail, dtype, chunk_rows, level, rows=n)
+        arr = create_array(store_group, name, tail, dtype, chunk_rows, level, rows=n)
         direct = direct_chunks(arr)
         for start in range(0, n, BLOCK):
             stop = min(n, start + BLOCK)
@@ -160,7 +160,7 @@ def import_hdf5(file: str | os.PathLike, out: str | os.PathLike) -> Path:
                 sg = root["splits"].require_group(name)
                 for key in SPLIT_ARRAYS:
                     values = np.asarray(g[key][:])
-                    arr = _create_array(sg, key, values.shape[1:], values.dtype, max(1, min(65536, len(values))), level,
+                    arr = create_array(sg, key, values.shape[1:], values.dtype, max(1, min(65536, len(values))), level,
                                         rows=len(values))
                     if len(values):
                         arr[:] = values

@@ -56,7 +56,7 @@ def _compressor(level: int, typesize_shuffle: bool = True):
     return BloscCodec(cname="zstd", clevel=level, shuffle="shuffle" if typesize_shuffle else "noshuffle")
 
 
-def _create_array(group, name: str, tail: tuple[int, ...], dtype: Any, chunk_rows: int, level: int, rows: int = 0):
+def create_array(group, name: str, tail: tuple[int, ...], dtype: Any, chunk_rows: int, level: int, rows: int = 0):
     """An empty array growing along axis 0, chunked ``chunk_rows`` along it (whole rows otherwise)."""
     kwargs: dict[str, Any] = {}
     if dtype is not str:
@@ -115,7 +115,10 @@ def check_schema_version(where: Any, version: Any) -> None:
 
 
 class DatasetStore:
-    """A zarr v3 store of episodes of grasp attempts. Use :meth:`create` or :meth:`open`."""
+    """A zarr v3 store of episodes of grasp attempts. Use :meth:`create` or :meth:`open`.
+
+    One writer at a time: appends, splits and attributes of two writers must not interleave.
+    """
 
     def __init__(self, path: Path, group, mode: str):
         self.path = path
@@ -147,23 +150,23 @@ class DatasetStore:
         h, w = meta.shape
         st = meta.storage
         a = group.create_group("attempts")
-        _create_array(a, "color", (3, h, w), "uint8", 1, st.zstd_level)
-        _create_array(a, "height", (h, w), height_dtype(st), 1, st.zstd_level)
-        _create_array(a, "normals", (3, h, w), normals_dtype(st), 1, st.zstd_level)
-        _create_array(a, "pixel", (2,), "int32", SMALL_CHUNK, st.zstd_level)
-        _create_array(a, "euler", (3,), "float32", SMALL_CHUNK, st.zstd_level)
-        _create_array(a, "reward", (), "uint8", SMALL_CHUNK, st.zstd_level)
-        _create_array(a, "episode", (), "int32", SMALL_CHUNK, st.zstd_level)
-        _create_array(a, "step", (), "int32", SMALL_CHUNK, st.zstd_level)
-        _create_array(a, "extras", (), str, SMALL_CHUNK, st.zstd_level)
+        create_array(a, "color", (3, h, w), "uint8", 1, st.zstd_level)
+        create_array(a, "height", (h, w), height_dtype(st), 1, st.zstd_level)
+        create_array(a, "normals", (3, h, w), normals_dtype(st), 1, st.zstd_level)
+        create_array(a, "pixel", (2,), "int32", SMALL_CHUNK, st.zstd_level)
+        create_array(a, "euler", (3,), "float32", SMALL_CHUNK, st.zstd_level)
+        create_array(a, "reward", (), "uint8", SMALL_CHUNK, st.zstd_level)
+        create_array(a, "episode", (), "int32", SMALL_CHUNK, st.zstd_level)
+        create_array(a, "step", (), "int32", SMALL_CHUNK, st.zstd_level)
+        create_array(a, "extras", (), str, SMALL_CHUNK, st.zstd_level)
         e = group.create_group("episodes")
-        _create_array(e, "id", (), str, SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "scene_seed", (), "int64", SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "source_log", (), str, SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "first", (), "int64", SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "count", (), "int32", SMALL_CHUNK, st.zstd_level)
-        _create_array(e, "background_color", (3, h, w), "uint8", 1, st.zstd_level)
-        _create_array(e, "background_height", (h, w), height_dtype(st), 1, st.zstd_level)
+        create_array(e, "id", (), str, SMALL_CHUNK, st.zstd_level)
+        create_array(e, "scene_seed", (), "int64", SMALL_CHUNK, st.zstd_level)
+        create_array(e, "source_log", (), str, SMALL_CHUNK, st.zstd_level)
+        create_array(e, "first", (), "int64", SMALL_CHUNK, st.zstd_level)
+        create_array(e, "count", (), "int32", SMALL_CHUNK, st.zstd_level)
+        create_array(e, "background_color", (3, h, w), "uint8", 1, st.zstd_level)
+        create_array(e, "background_height", (h, w), height_dtype(st), 1, st.zstd_level)
         group.create_group("splits")
         info = {"meta": meta.model_dump(mode="json"), "committed": {"attempts": 0, "episodes": 0}, "splits": {}}
         group.attrs.update({"sslbench": info, "user": {}})
@@ -229,12 +232,20 @@ class DatasetStore:
         if self._mode != "a":
             raise UserError(f"{self.path}: opened read-only; open with mode='a' to change it")
 
+    def _write_attributes(self, info: dict, user: dict) -> None:
+        """Rewrite the root attributes: one atomic replace of DATA/zarr.json."""
+        self._group.attrs.update({"sslbench": info, "user": user})
+        self._info, self._user = info, user
+
+    def _on_disk(self) -> tuple[dict, dict]:
+        """The root attributes as they are on disk now (another handle may have changed ``user``)."""
+        attrs = read_root_attrs(self.path)
+        return attrs["sslbench"], attrs.get("user", {})
+
     def _commit(self, **changes: Any) -> None:
-        """Rewrite the ``sslbench`` attributes (one atomic file replace) with ``changes`` applied."""
-        info = dict(self._info)
-        info.update(changes)
-        self._group.attrs.update({"sslbench": info})
-        self._info = info
+        """Apply ``changes`` to the ``sslbench`` attributes (committed counts, splits)."""
+        _, user = self._on_disk()
+        self._write_attributes({**self._info, **changes}, user)
 
     def get_attr(self, key: str, default: Any = None) -> Any:
         """A user attribute (JSON value) stored with the dataset."""
@@ -247,10 +258,10 @@ class DatasetStore:
             value = json.loads(json.dumps(value))
         except (TypeError, ValueError) as exc:
             raise UserError(f"attribute {key!r} is not JSON-serializable ({exc})") from None
-        user = dict(self._user)
-        user[key] = value
-        self._group.attrs.update({"user": user})
-        self._user = user
+        info, user = self._on_disk()
+        if info.get("committed") != self._info.get("committed"):
+            raise UserError(f"{self.path}: changed by another writer since it was opened; open it again")
+        self._write_attributes(self._info, {**user, key: value})
 
     # ----------------------------------------------------------------- appending
     def append_episode(self, ep: Episode) -> range:
@@ -456,7 +467,7 @@ class DatasetStore:
         for key, values in (("indices", np.asarray(indices, np.int64)), ("neg_image", np.asarray(neg_image, np.int64)),
                             ("neg_pixels", np.asarray(neg_pixels, np.int32)),
                             ("neg_actions", np.asarray(neg_actions, np.float32))):
-            arr = _create_array(g, key, values.shape[1:], values.dtype, max(1, min(65536, len(values))), level,
+            arr = create_array(g, key, values.shape[1:], values.dtype, max(1, min(65536, len(values))), level,
                                 rows=len(values))
             if len(values):
                 arr[:] = values
@@ -485,7 +496,7 @@ class DatasetStore:
         for group, names, n in (("attempts", self.attempt_array_names(), self.num_attempts),
                                 ("episodes", EPISODE_ARRAYS, self.num_episodes)):
             for name in names:
-                for block in self._blocks(group, name, n):
+                for block in self.blocks(group, name, n):
                     h.update(f"{group}/{name}".encode())
                     h.update(_as_bytes(block))
         for name in sorted(self.splits):
@@ -497,7 +508,7 @@ class DatasetStore:
     def attempt_array_names(self) -> tuple[str, ...]:
         return ATTEMPT_ARRAYS + (("gt_q", "gt_action") if self.has_gt else ())
 
-    def _blocks(self, group: str, name: str, n: int, rows: int = 256) -> Iterable[np.ndarray]:
+    def blocks(self, group: str, name: str, n: int, rows: int = 256) -> Iterable[np.ndarray]:
         """The committed rows of ``group/name`` in blocks of ``rows``."""
         for start in range(0, n, rows):
             yield self.read_rows(name, np.arange(start, min(n, start + rows)), group)
@@ -506,8 +517,10 @@ class DatasetStore:
         """The zarr array ``group/name`` itself (for export and validation)."""
         return self._arrays(group)[name]
 
-    def stored_length(self, group: str, name: str) -> int:
-        return int(self._arrays(group)[name].shape[0])
+    @property
+    def attributes(self) -> dict:
+        """A copy of the root attributes: ``sslbench`` (meta, committed, splits) and ``user``."""
+        return json.loads(json.dumps({"sslbench": self._info, "user": self._user}))
 
     def _direct(self, group: str, name: str) -> DirectChunks | None:
         """The cached :class:`DirectChunks` of a map array (None for other arrays)."""
@@ -541,7 +554,7 @@ class _ArrayCache:
         return self._open[name]
 
     def create(self, name: str, tail: tuple[int, ...], dtype, chunk_rows: int, level: int):
-        self._open[name] = _create_array(self.group, name, tail, dtype, chunk_rows, level)
+        self._open[name] = create_array(self.group, name, tail, dtype, chunk_rows, level)
         return self._open[name]
 
 
