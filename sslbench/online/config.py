@@ -17,16 +17,17 @@ from sslbench.train.config import AugmentConfig, NetworkConfig, OptimConfig, SSL
 
 
 class ExplorationConfig(StrictModel):
-    """How the agent departs from ``argmax Q``.
+    """How the agent departs from ``argmax Q`` (see :mod:`sslbench.online.policy`).
 
-    ``epsilon_greedy``: with probability ``epsilon`` (drawn from the episode's seeded policy stream) a
-    uniformly random object pixel (height above the floor, away from the bin walls) with the network's
-    action at that pixel; otherwise the inner-bin pixel of maximal Q with its action
-    (:class:`sslbench.sim.policies.ModelPolicy`). ``greedy``: always ``argmax Q``.
+    ``epsilon_greedy``: pixels near a failed attempt of the bin are taboo until the next success
+    (``taboo_radius_m``); with probability ``epsilon`` a random object pixel with the network's action
+    there, otherwise the allowed pixel of maximal Q with its action. ``greedy``: always ``argmax Q``.
     """
 
     rule: Literal["epsilon_greedy", "greedy"] = "epsilon_greedy"
     epsilon: float = Field(0.05, ge=0.0, le=1.0)
+    taboo_radius_m: float = Field(0.02, ge=0.0, description="no retry within this distance of a failure of the "
+                                  "bin since its last success; 0: off")
 
     def effective_epsilon(self) -> float:
         return 0.0 if self.rule == "greedy" else self.epsilon
@@ -64,7 +65,7 @@ class OnlineConfig(StrictModel):
     train_steps_per_attempt: int = Field(10, ge=0, description="interleaved training steps after each attempt")
     replay_capacity: int = Field(500, ge=1, description="replay buffer size (FIFO); also the PseudoLabeler's num_samples")
     window: int = Field(15, ge=1, description="SR/BCR over the latest this many bins")
-    policy_net: Literal["ema", "train"] = Field("ema", description="the network that acts: the EMA or the trained one")
+    policy_net: Literal["train", "ema"] = Field("train", description="the network that acts: the trained one or its EMA")
     exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
     dataset: bool = Field(True, description="ingest the episode logs into RUN_DIR/dataset when the run ends")

@@ -6,9 +6,10 @@ One process does everything, in a fixed order, so a seed fixes the run:
   (10-12 objects of the online set) and its exploration draws come from ``(seed, i)``; it ends when the bin
   is clear or after ``max_attempts_per_bin`` (15) attempts; every attempt goes through the GraspLogger
   into ``RUN_DIR/logs/episode_XXXXX.mcap``;
-- the agent is :class:`sslbench.sim.policies.ModelPolicy` over the current network (``policy_net``:
-  the EMA by default): ``argmax Q`` over the inner bin with the action at that pixel, or, with
-  probability ``exploration.epsilon``, a random object pixel with the network's action there;
+- the agent is :class:`sslbench.online.policy.OnlinePolicy` over the current network (``policy_net``:
+  the trained network by default, or its EMA): ``argmax Q`` over the inner bin with the action at that
+  pixel, except near the bin's failures since its last success (the failure taboo), and with probability
+  ``exploration.epsilon`` a random object pixel with the network's action there;
 - after each attempt (the ``on_attempt`` hook of ``run_episode``) the attempt is appended to the replay
   buffer (:mod:`sslbench.online.buffer`) and ``train_steps_per_attempt`` steps of the shared
   :func:`sslbench.train.step.train_step` run, each on a batch drawn uniformly (with replacement) from the
@@ -132,8 +133,8 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
     from sslbench.model.convsac import ConvSAC
     from sslbench.online.buffer import ReplayBuffer
     from sslbench.online.metrics import TrailingMetrics
-    from sslbench.sim.policies import ModelPolicy
     from sslbench.model.checkpoint import Policy
+    from sslbench.online.policy import OnlinePolicy
     from sslbench.train.loop import _save_bytes, resolve_device
     from sslbench.train.step import Learner, train_step
 
@@ -182,7 +183,7 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
                 "config": resolved}
 
     acting = learner.ema if cfg.policy_net == "ema" else learner.net
-    policy = ModelPolicy(Policy(acting, device), epsilon=cfg.exploration.effective_epsilon())
+    policy = OnlinePolicy(Policy(acting, device), cfg.exploration)
     learner.net.train()
     ccfg = collect_config(cfg, out)
     ccfg.log_dir().mkdir(parents=True, exist_ok=True)
@@ -193,6 +194,7 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
         buffer.add(state_from_arrays(obs.color, obs.height, obs.normals)[0], choice.pixel, choice.euler,
                    1.0 if pick.success else 0.0)
         per_bin["explored"] += bool(choice.explored)
+        policy.record(choice.pixel, bool(pick.success))
         for _ in range(cfg.train_steps_per_attempt):
             stats = train_step(learner, buffer.sample(bsz, sample_gen), step_gen)
             per_bin["sums"] += torch.stack([stats[k] for k in LOSS_KEYS])
@@ -207,6 +209,7 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
             t0 = time.perf_counter()
             per_bin.update(sums=torch.zeros(len(LOSS_KEYS), device=device), steps=0, explored=0,
                            nonfinite=torch.zeros((), dtype=torch.bool, device=device))
+            policy.reset()
             summary = run_bin(ccfg, index, cfg.max_attempts_per_bin, policy, on_attempt)
             snap = metrics.add_bin(summary["attempts"], summary["successes"], bool(summary["cleared"]))
             steps = per_bin["steps"]

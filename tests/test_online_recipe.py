@@ -1,0 +1,99 @@
+"""Online recipes: the shipped recipes plan the paper's variants x 2 seeds; errors; `sslbench online` end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", ["online.yaml", "online_paper.yaml"])
+def test_shipped_recipes_plan_four_variants_by_two_seeds(name, tmp_path):
+    from sslbench.online.recipe import load_online_recipe, plan_online
+
+    recipe = load_online_recipe(ROOT / "recipes" / name)
+    runs, specs, total = plan_online(recipe, name, tmp_path, "fp")
+    assert total == len(runs) == 8 and len(set(r.run_id for r in runs)) == 8
+    cells = {(s.ssl.variant, s.ssl.tau_lb, s.ssl.soft, s.ssl.contextual, s.ssl.topk) for s in specs.values()}
+    assert cells == {("on", None, False, False, None), ("fixmatch", None, False, False, None),
+                     ("flexmatch", 0.9, False, False, None), ("flexmatch", 0.9, True, True, None)}
+    for s in specs.values():
+        assert s.optim.lr == 1e-5 and s.train_steps_per_attempt == 10 and s.max_attempts_per_bin == 15
+        assert s.sim.objects == "10-12" and s.sim.scene_set == "online" and s.window == 15
+        assert s.replay_capacity == 500
+    assert sorted(s.seed for s in specs.values()) == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert [r.axes["seed"] for r in runs] == [0, 0, 0, 0, 1, 1, 1, 1]  # seed-major
+    again, _, _ = plan_online(recipe, name, tmp_path, "fp")
+    assert [r.run_id for r in again] == [r.run_id for r in runs]  # ids come from the recipe alone
+    other, _, _ = plan_online(recipe, name, tmp_path, "another-checkpoint")
+    assert not set(r.run_id for r in other) & set(r.run_id for r in runs)
+    only, _, _ = plan_online(recipe, name, tmp_path, "fp", only="variant=flexmatch,soft=yes")
+    assert len(only) == 2 and all(specs[r.run_id].ssl.soft for r in only)
+
+
+def _write(tmp_path, data) -> Path:
+    path = tmp_path / "r.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _recipe(tmp_path) -> dict:
+    return yaml.safe_load((ROOT / "recipes" / "online.yaml").read_text())
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["online"].update(bisn=3), "did you mean 'bins'"),
+    (lambda d: d["grid"]["blocks"][0].update(axs={}), "did you mean 'axes'"),
+    (lambda d: d["online"]["sim"].update(resolutoin=32), "did you mean 'sim.resolution'"),
+    (lambda d: d["grid"]["axes"].update(train_size=[10]), "train_size does not apply"),
+    (lambda d: d["online"].update(init="x.pt"), "online.init is set from pretrain.checkpoint"),
+    (lambda d: d["online"].update(exploration={"rule": "boltzmann"}), "exploration.rule"),
+])
+def test_recipe_errors_are_one_line(tmp_path, edit, message):
+    from sslbench.errors import UserError
+    from sslbench.online.recipe import load_online_recipe
+
+    data = _recipe(tmp_path)
+    edit(data)
+    with pytest.raises(UserError, match=message) as err:
+        load_online_recipe(_write(tmp_path, data))
+    assert "\n" not in str(err.value)
+
+
+def test_online_command_end_to_end_resumes_and_reports(tmp_path, monkeypatch):
+    """Warm start made from a tiny offline collection, one tiny online run through the runner's local
+    engine, DONE skipped on a rerun, and `sslbench report` renders Table II from the run directory."""
+    from typer.testing import CliRunner
+
+    from sslbench.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    data = _recipe(tmp_path)
+    data["pretrain"]["collect"].update(attempts=4, workers=1)
+    data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
+    data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
+    data["online"]["sim"]["objects"] = "4-5"
+    recipe = _write(tmp_path, data)
+    runner = CliRunner()
+    args = ["online", "--recipe", str(recipe), "--runs-dir", "runs/online", "--workers", "1",
+            "--only", "variant=flexmatch,soft=yes,seed=0"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "runs/online-pretrain/pretrain.pt").is_file()
+    (run_dir,) = list((tmp_path / "runs/online").iterdir())
+    assert (run_dir / "DONE").exists()
+    result = json.loads((run_dir / "result.json").read_text())
+    assert result["kind"] == "online" and result["status"] == "ok" and result["bins"] == 2
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["run_id"] in run_dir.name and info["axes"]["variant"] == "flexmatch"
+    assert json.loads((run_dir / "config.json").read_text())["ssl"]["contextual"] is True
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0 and "1 already done" in again.output
+    rep = runner.invoke(app, ["report", "runs/online", "--out", "report"])
+    assert rep.exit_code == 0, rep.output
+    table = (tmp_path / "report" / "table2.csv").read_text()
+    assert "flexmatch" in table
