@@ -41,8 +41,10 @@ def _failed(task: dict, exc: BaseException) -> dict:
 
 
 #: Imported once by the forkserver, so runs forked from it start warm (missing modules are skipped).
-PRELOAD = ["torch", "zarr", "sslbench.runner.worker", "sslbench.train", "sslbench.train.loop", "sslbench.train.step",
-           "sslbench.train.evaluate", "sslbench.dataset", "sslbench.model.convsac", "sslbench.model.checkpoint"]
+#: torch._dynamo alone takes ~3 s: torch.optim imports it on the first optimizer.
+PRELOAD = ["torch", "torch._dynamo", "torch.optim", "zarr", "sslbench.runner.worker", "sslbench.train",
+           "sslbench.train.loop", "sslbench.train.step", "sslbench.train.evaluate", "sslbench.dataset",
+           "sslbench.model.convsac", "sslbench.model.checkpoint"]
 
 
 def start_context(method: str = "forkserver"):
