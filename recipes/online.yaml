@@ -5,8 +5,8 @@ description: "Table II (quick): online learning in simulation, 32x32, 40 bins of
 pretrain:                       # the warm start, made when the checkpoint is missing
   checkpoint: runs/online-pretrain/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
-    out: datasets/online-pretrain
-    logs: datasets/online-pretrain-logs
+    out: runs/online-pretrain/offline
+    logs: runs/online-pretrain/offline-logs
     attempts: 300
     scene_set: offline
     objects: "4"
@@ -18,6 +18,7 @@ pretrain:                       # the warm start, made when the checkpoint is mi
     workers: 2
   train:                        # sslbench.train.pretrain.PretrainConfig (dense ground-truth pretraining)
     epochs: 60
+    threads: 2
     seed: 0
     network: {widths: [8, 16], embed_dim: 16, head_hidden: 16}
 online:                         # sslbench.online.OnlineConfig: the defaults of every run

@@ -6,8 +6,8 @@ description: "Table II (paper scale): online learning in simulation, 128x128, 80
 pretrain:
   checkpoint: runs/online-paper-pretrain/pretrain.pt
   collect:
-    out: datasets/online-paper-pretrain
-    logs: datasets/online-paper-pretrain-logs
+    out: runs/online-paper-pretrain/offline
+    logs: runs/online-paper-pretrain/offline-logs
     attempts: 1000
     scene_set: offline
     objects: "4"
