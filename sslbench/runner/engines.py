@@ -55,7 +55,14 @@ def start_context(method: str = "forkserver"):
 
         ctx.set_forkserver_preload(PRELOAD)
         forkserver.ensure_running()
+        probe = ctx.Process(target=_noop)  # returns once the server has finished its imports
+        probe.start()
+        probe.join()
     return ctx
+
+
+def _noop() -> None:
+    pass
 
 
 def _local_init() -> None:
