@@ -92,6 +92,9 @@ def ablate(
         for block, n in plan.blocks.items():
             table.add_row(block, str(n), str(sum(r.done for r in plan.runs if r.block == block)))
         console.print(table)
+        partial = sum(1 for r in plan.runs if not r.done and (Path(r.run_dir) / "checkpoint.pt").exists())
+        if partial:
+            console.print(f"{partial} partial run(s) will resume from their checkpoint")
         console.print(f"{len(plan.runs)} runs (of {plan.total} in the grid), {done} already done, "
                       f"{len(plan.runs) - done} to run on {workers} worker(s) x {threads} thread(s): "
                       f"about {_fmt_s(eta)} ({basis})")
@@ -126,8 +129,11 @@ def ablate(
 
     console.print(f"[bold]ablate[/bold] {grid}: {len(plan.runs)} runs, {done} done, {len(plan.runs) - done} to run "
                   f"({engine}, {workers} x {threads} threads), about {_fmt_s(eta)} ({basis}); runs in {runs_dir}")
-    with Live(console=console, refresh_per_second=2, transient=False) as live:
-        summary = execute(plan, opts, runs_dir, on_update=lambda s: live.update(render(s)))
+    if done == len(plan.runs):
+        summary = execute(plan, opts, runs_dir)  # nothing to run: no live display
+    else:
+        with Live(console=console, refresh_per_second=2, transient=False) as live:
+            summary = execute(plan, opts, runs_dir, on_update=lambda s: live.update(render(s)))
     locked = summary.count("locked")
     console.print(f"finished in {_fmt_s(summary.elapsed_s)}: {summary.count('ok')} ok, {summary.count('diverged')} "
                   f"diverged, {summary.failed} failed, {summary.skipped_done + summary.count('done')} already done"
