@@ -20,8 +20,8 @@ One process does everything, in a fixed order, so a seed fixes the run:
 
 Run directory: ``config.json`` (resolved), ``metrics.jsonl``, ``checkpoint.pt`` (resume; also a model
 checkpoint for ``load_policy``), ``logs/`` (the episode MCAP logs and their summaries), ``dataset/`` (the
-logs ingested when the run ends, with ``dataset: true``; otherwise ``sslbench ingest RUN_DIR/logs/*.mcap
---out DIR`` on demand), ``result.json``. A rerun of an interrupted run continues from its last finished
+logs ingested when the run ends, with ``dataset: true``; otherwise on demand with ``sslbench ingest
+RUN_DIR/logs --out DIR --resolution R``), ``result.json``. A rerun of an interrupted run continues from its last finished
 bin and computes exactly the numbers of an uninterrupted one; a rerun with more ``bins`` extends it.
 """
 
