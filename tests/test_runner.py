@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -84,6 +85,7 @@ def test_local_engine_runs_the_ci_grid(local_grid):
         assert RUN_JSON_KEYS <= set(meta)
         assert meta["run_id"] == run.run_id and d.name.endswith(run.run_id) and meta["axes"] == run.axes
         assert meta["compute_time_s"] > 0 and meta["dataset_fingerprint"] == plan.dataset_fingerprint
+        assert meta["torch_threads"] == 1
         cfg = read_json(d / "config.json")
         assert cfg["ssl"]["variant"] == run.axes["variant"] and cfg["epochs"] == 1 and cfg["threads"] == 1
         assert cfg["network"]["widths"] == [4, 8] and "freematch_momentum" in cfg["ssl"]  # every default
@@ -109,10 +111,27 @@ def test_a_locked_run_is_left_to_its_owner(tmp_path, dataset):
     held = plan.runs[0]
     with RunLock(held.run_dir) as lock:
         assert lock.acquire()
-        summary = execute(plan, EngineOptions(workers=1, threads=1), runs)
+        summary = execute(plan, EngineOptions(workers=1, threads=2), runs)
     by_id = {o["run_id"]: o["status"] for o in summary.outcomes}
     assert by_id[held.run_id] == "locked" and not (Path(held.run_dir) / "DONE").exists()
     assert by_id[plan.runs[1].run_id] == "ok" and summary.ok
+    meta = read_json(Path(plan.runs[1].run_dir) / "run.json")
+    assert meta["threads"] == meta["torch_threads"] == 2  # the thread budget is in effect inside the run
+
+
+def test_two_ablate_processes_never_run_a_run_twice(tmp_path):
+    """Started together on an unsplit dataset: one splits it, and each run is trained by one of them."""
+    from sslbench.dataset import make_synthetic_dataset
+
+    dataset = make_synthetic_dataset(tmp_path / "ds", episodes=8, attempts_per_episode=5, resolution=16, seed=0)
+    recipe = ci_recipe(tmp_path, dataset)
+    args = ["ablate", "--grid", str(recipe), "--runs-dir", str(tmp_path / "runs"), "--workers", "1",
+            "--only", "topk=full"]
+    procs = [_cli(*args) for _ in range(2)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0]
+    trained = [int(re.search(r"finished in \S+: (\d+) ok", out).group(1)) for out in outs]
+    assert sum(trained) == 5 and len(list((tmp_path / "runs").glob("*/DONE"))) == 5
 
 
 def test_a_failing_run_is_recorded_and_the_grid_goes_on(tmp_path, dataset):

@@ -6,6 +6,7 @@ or one restarted after a crash, agree on every run's id and directory.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import statistics
 import time
@@ -50,10 +51,18 @@ def dataset_ready(recipe: Recipe) -> bool:
 
 def prepare_dataset(recipe: Recipe, train_size: int, progress: bool = True) -> str:
     """Collect the dataset when it is missing (resumable), split it, and return its fingerprint."""
+    spec = recipe.dataset
+    path = Path(spec.path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / f".{path.name}.lock", "w") as lock:  # two ablate processes: one prepares
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _prepare(recipe, path, train_size, progress)
+
+
+def _prepare(recipe: Recipe, path: Path, train_size: int, progress: bool) -> str:
     from sslbench.dataset import DatasetStore, make_split
 
     spec = recipe.dataset
-    path = Path(spec.path)
     split = {"train": train_size, "eval": spec.eval_size, "seed": spec.split_seed,
              "negatives_per_image": spec.negatives_per_image}
     store = DatasetStore.open(path) if path.exists() else None

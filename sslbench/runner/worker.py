@@ -24,13 +24,14 @@ DEFAULT_TRAIN = "sslbench.train:train"
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
-def set_thread_budget(threads: int) -> None:
-    """Environment variables first (for libraries not loaded yet), then torch itself."""
+def set_thread_budget(threads: int) -> int:
+    """Environment variables first (for libraries not loaded yet), then torch itself; returns torch's count."""
     for var in THREAD_VARS:
         os.environ[var] = str(threads)
     import torch
 
     torch.set_num_threads(threads)
+    return torch.get_num_threads()
 
 
 def _watch_parent(parent: int) -> None:
@@ -77,14 +78,14 @@ def execute_run(task: dict) -> dict:
         if is_done(run_dir):
             return _outcome(task, "done", **_summary(run_dir))
         threads = int(task.get("threads") or 1)
-        set_thread_budget(threads)
+        torch_threads = set_thread_budget(threads)
         from sslbench.train.config import TrainConfig
 
         cfg = TrainConfig.model_validate({**task["config"], "threads": threads})
         meta = {
             "run_id": task["run_id"], "name": task["name"], "block": task["block"], "axes": task["axes"],
             "sslbench_version": __version__, **task.get("meta", {}),
-            "device": cfg.device, "host": platform.node(), "threads": threads, "compute_time_s": None,
+            "device": cfg.device, "host": platform.node(), "threads": threads, "torch_threads": torch_threads, "compute_time_s": None,
         }
         write_json(run_dir / "run.json", meta)
         train = _load(task.get("train_fn") or DEFAULT_TRAIN)
