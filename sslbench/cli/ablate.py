@@ -24,7 +24,8 @@ def _fmt_s(s: float) -> str:
 def ablate(
     grid: Path = typer.Option(..., "--grid", help="Recipe YAML (recipes/quick.yaml, recipes/paper.yaml, ...)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Results store: one directory per run."),
-    workers: int = typer.Option(None, "--workers", min=1, help="Runs at a time (default: cores / threads; 1 on CUDA)."),
+    workers: int = typer.Option(None, "--workers", min=1,
+                                help="Runs at a time (default: cores / threads; 1 on CUDA; slurm: 64 array tasks)."),
     threads: int = typer.Option(1, "--threads-per-run", min=1, help="Torch/OMP/MKL threads inside each run."),
     engine: str = typer.Option("local", "--engine", help="local (process pool), ray or slurm (submitit)."),
     device: str = typer.Option(None, "--device", help="Override the recipe's train.device (cpu, cuda, cuda:1)."),
@@ -38,12 +39,16 @@ def ablate(
     time_min: int = typer.Option(60, "--time-min", help="slurm: time limit per run, minutes (requeued runs resume)."),
 ) -> None:
     """Run a recipe's grid: collect its dataset if missing, skip DONE runs, resume partial ones, record failures."""
+    import importlib.util
+    import time
+
     from rich.console import Console, Group
     from rich.live import Live
     from rich.table import Table
 
     from sslbench.errors import UserError
     from sslbench.runner.ablate import (
+        dataset_ready,
         default_workers,
         estimate_seconds,
         execute,
@@ -57,9 +62,12 @@ def ablate(
     recipe = load_recipe(grid)
     if engine not in ("local", "ray", "slurm"):
         raise UserError(f"--engine {engine!r}: choose local, ray or slurm")
+    extra = {"ray": ("ray", "ray"), "slurm": ("submitit", "slurm")}.get(engine)
+    if extra and importlib.util.find_spec(extra[0]) is None:
+        raise UserError(f"--engine {engine} needs {extra[0]}: pip install 'sslbench[{extra[1]}]'")
     base = base_config(recipe)
     dev = device or base.device
-    workers = workers or default_workers(threads, dev)
+    workers = workers or (64 if engine == "slurm" else default_workers(threads, dev))
     if gpus_per_run is None:
         gpus_per_run = 1.0 if dev.startswith("cuda") and engine != "local" else 0.0
     opts = EngineOptions(engine=engine, workers=workers, threads=threads, address=address,
@@ -70,8 +78,6 @@ def ablate(
     if not probe.runs:
         raise UserError(f"--only {only!r} matches none of the grid's {probe.total} runs")
     dataset = Path(recipe.dataset.path)
-    from sslbench.runner.ablate import dataset_ready
-
     ready = dataset_ready(recipe)
     if dry_run and not ready:
         fingerprint = None
@@ -108,7 +114,7 @@ def ablate(
         return
 
     def render(state: dict):
-        elapsed = __import__("time").monotonic() - state["start"]
+        elapsed = time.monotonic() - state["start"]
         fin, total_todo = state["finished"], state["finished"] + state["left"]
         eta_s = elapsed / fin * state["left"] if fin else eta
         head = (f"[bold]{state['done_before'] + fin}/{state['total']}[/bold] done  "

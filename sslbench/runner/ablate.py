@@ -191,14 +191,14 @@ def execute(plan: Plan, opts: EngineOptions, runs_dir: str | Path, train_fn: str
             on_update: Callable[[dict], None] | None = None) -> GridSummary:
     """Run every planned run that is not DONE through the engine; ``on_update`` sees the live state."""
     runs_dir = Path(runs_dir)
-    runs_dir.mkdir(parents=True, exist_ok=True)
     todo = [r for r in plan.runs if not r.done]
     state: dict[str, Any] = {"total": len(plan.runs), "done_before": len(plan.runs) - len(todo), "finished": 0,
                              "failed": 0, "running": 0, "left": len(todo), "latest": deque(maxlen=8),
                              "start": time.monotonic()}
     outcomes: list[dict] = []
     if todo:
-        engine = make_engine(opts, runs_dir)
+        engine = make_engine(opts, runs_dir)  # a missing extra fails here, before anything is written
+        runs_dir.mkdir(parents=True, exist_ok=True)
         try:
             engine.start([task_of(r, opts.threads, train_fn) for r in todo])
             while engine.pending():

@@ -93,7 +93,7 @@ def execute_run(task: dict) -> dict:
         try:
             result = train(cfg, run_dir, progress=False) or {}
         except Exception as exc:  # a failing run is recorded and the grid goes on
-            (run_dir / "error.txt").write_text(traceback.format_exc())
+            write_text(run_dir / "error.txt", traceback.format_exc())
             result = {**(read_json(run_dir / "result.json") or {}), "status": "failed",
                       "reason": f"{type(exc).__name__}: {exc}".splitlines()[0][:500]}
             write_json(run_dir / "result.json", result)
