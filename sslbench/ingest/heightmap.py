@@ -70,7 +70,97 @@ def nearest_fill(maps: list[np.ndarray], observed: np.ndarray) -> list[np.ndarra
     _, labels = cv2.distanceTransformWithLabels((~observed).astype(np.uint8), cv2.DIST_L2, 5,
                                                 labelType=cv2.DIST_LABEL_PIXEL)
     nearest = np.flatnonzero(observed)[labels.ravel() - 1]
-    return [m.reshape(observed.size, *m.shape[2:])[nearest].reshape(m.shape) for m in maps]
+    return [_rows(m, observed.size)[nearest].view(m.dtype).reshape(m.shape) for m in maps]
+
+
+def _rows(m: np.ndarray, n: int) -> np.ndarray:
+    """``m`` as ``n`` items, one per cell (or pixel): a cell's channels are one opaque item, since
+    numpy gathers and scatters 1-D arrays of items much faster than rows of a 2-D array."""
+    m = np.ascontiguousarray(m)
+    size = m.size // n * m.itemsize
+    return m.reshape(n) if m.size == n else m.reshape(-1).view(np.dtype((np.void, size)))
+
+
+class Projector:
+    """What :func:`project` precomputes for one camera, bounds and pixel size.
+
+    The world-frame rays of every camera pixel, and the pixels whose ray (at any positive depth)
+    passes through the bounds, grown by ``MARGIN_M`` so that no float32 rounding can leave a point
+    out: for a camera that sees more than the bin, most pixels can never land in the heightmap and
+    are not looked at again. The points of the pixels kept get exactly the arithmetic and the
+    bounds test that they would get over the whole image, in the same (row-major) order, so the
+    heightmap is the same as without the preselection.
+    """
+
+    MARGIN_M = 1e-4
+
+    def __init__(self, intrinsics: Mapping[str, float], extrinsics, bounds, pixel_size: float):
+        b = np.asarray(bounds, dtype=np.float64)
+        self.shape = heightmap_shape(b, pixel_size)
+        self.size = (int(intrinsics["height"]), int(intrinsics["width"]))
+        t = np.asarray(extrinsics, dtype=np.float64)
+        rays = camera_rays(intrinsics, t[:3, :3])
+        origin = t[:3, 3] - b[:, 0]  # relative to the bounds' lower corner
+        extent = b[:, 1] - b[:, 0]
+        near = np.zeros(rays[0].size)
+        far = np.full(rays[0].size, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for i in range(3):
+                r = rays[i].ravel().astype(np.float64)
+                lo = (-self.MARGIN_M - origin[i]) / r
+                hi = (extent[i] + self.MARGIN_M - origin[i]) / r
+                inside = (origin[i] >= -self.MARGIN_M) & (origin[i] <= extent[i] + self.MARGIN_M)
+                t0 = np.where(r == 0, np.where(inside, -np.inf, np.inf), np.minimum(lo, hi))
+                t1 = np.where(r == 0, np.where(inside, np.inf, -np.inf), np.maximum(lo, hi))
+                near = np.maximum(near, t0)
+                far = np.minimum(far, t1)
+        self.pixels = np.flatnonzero(near <= far)
+        self.rays = tuple(np.ascontiguousarray(r.ravel()[self.pixels]) for r in rays)
+        self.origin = tuple(np.float32(t[i, 3] - b[i, 0]) for i in range(3))
+        self.extent = tuple(np.float32(e) for e in extent)
+        self.inv = np.float32(1.0 / pixel_size)
+
+    def __call__(self, color: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hh, ww = self.shape
+        dx, dy, dz = self.rays
+        d = depth.ravel()[self.pixels]
+        with np.errstate(invalid="ignore"):
+            x = self.origin[0] + d * dx
+            y = self.origin[1] + d * dy
+            z = self.origin[2] + d * dz
+            keep = ((d > 0) & (x >= 0) & (x < self.extent[0]) & (y >= 0) & (y < self.extent[1])
+                    & (z >= 0) & (z <= self.extent[2]))
+        sub = np.flatnonzero(keep)
+        idx = self.pixels[sub]
+        col = np.minimum((x[sub] * self.inv).astype(np.intp), ww - 1)  # non-negative: truncation is floor
+        row = np.minimum((y[sub] * self.inv).astype(np.intp), hh - 1)
+        cell = row * ww + col
+        zk = z[sub]
+        height = np.full(hh * ww, -np.inf, dtype=np.float32)
+        np.maximum.at(height, cell, zk)
+        winner = np.flatnonzero(zk >= height[cell])  # the highest point(s) of each cell; on a tie one colour wins
+        colour = np.zeros((hh * ww, 3), dtype=np.uint8)
+        _rows(colour, hh * ww)[cell[winner]] = _rows(color, color.shape[0] * color.shape[1])[idx[winner]]
+        observed = np.isfinite(height)
+        height[~observed] = 0.0
+        colour, height = nearest_fill([colour.reshape(hh, ww, 3), height.reshape(hh, ww)],
+                                      observed.reshape(hh, ww))
+        return colour, height
+
+
+_PROJECTORS: dict = {}
+
+
+def projector(intrinsics: Mapping[str, float], extrinsics, bounds, pixel_size: float) -> Projector:
+    """The :class:`Projector` of this camera and geometry (the last few are kept)."""
+    key = (tuple(float(intrinsics[k]) for k in INTRINSICS_KEYS), np.asarray(extrinsics, np.float64).tobytes(),
+           np.asarray(bounds, np.float64).tobytes(), float(pixel_size))
+    p = _PROJECTORS.get(key)
+    if p is None:
+        if len(_PROJECTORS) >= 8:
+            _PROJECTORS.pop(next(iter(_PROJECTORS)))
+        p = _PROJECTORS[key] = Projector(intrinsics, extrinsics, bounds, pixel_size)
+    return p
 
 
 def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float], extrinsics,
@@ -81,7 +171,8 @@ def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float
     reading), ``intrinsics`` ``{width, height, fx, fy, cx, cy}``, ``extrinsics`` 4x4 camera-to-world.
     Returns ``(color_hm uint8 (H, W, 3), height_hm float32 (H, W))`` with ``(H, W) =
     heightmap_shape(bounds, pixel_size)``; empty cells are filled from the nearest observed cell.
-    ``rays``: ``camera_rays(intrinsics, extrinsics[:3, :3])``, to reuse across frames of one camera.
+    ``rays`` is accepted for compatibility and not needed: the rays and the pixels that can land in
+    the bounds are computed once per camera and geometry (:func:`projector`).
     """
     depth = np.asarray(depth, dtype=np.float32)
     color = np.asarray(color)
@@ -90,31 +181,7 @@ def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float
     if depth.shape != (int(intrinsics["height"]), int(intrinsics["width"])):
         raise UserError(f"depth {depth.shape[1]}x{depth.shape[0]} disagrees with the intrinsics "
                         f"{intrinsics['width']}x{intrinsics['height']}")
-    b = np.asarray(bounds, dtype=np.float64)
-    hh, ww = heightmap_shape(b, pixel_size)
-    t = np.asarray(extrinsics, dtype=np.float64)
-    dx, dy, dz = rays if rays is not None else camera_rays(intrinsics, t[:3, :3])
-    with np.errstate(invalid="ignore"):
-        x = np.float32(t[0, 3] - b[0, 0]) + depth * dx  # relative to the bounds' lower corner
-        y = np.float32(t[1, 3] - b[1, 0]) + depth * dy
-        z = np.float32(t[2, 3] - b[2, 0]) + depth * dz
-        keep = ((depth > 0) & (x >= 0) & (x < np.float32(b[0, 1] - b[0, 0])) & (y >= 0)
-                & (y < np.float32(b[1, 1] - b[1, 0])) & (z >= 0) & (z <= np.float32(b[2, 1] - b[2, 0])))
-    idx = np.flatnonzero(keep)
-    inv = np.float32(1.0 / pixel_size)
-    col = np.minimum((x.ravel()[idx] * inv).astype(np.intp), ww - 1)  # non-negative: truncation is floor
-    row = np.minimum((y.ravel()[idx] * inv).astype(np.intp), hh - 1)
-    cell = row * ww + col
-    zk = z.ravel()[idx]
-    height = np.full(hh * ww, -np.inf, dtype=np.float32)
-    np.maximum.at(height, cell, zk)
-    winner = np.flatnonzero(zk >= height[cell])  # the highest point(s) of each cell; on a tie one colour wins
-    colour = np.zeros((hh * ww, 3), dtype=np.uint8)
-    colour[cell[winner]] = color.reshape(-1, 3)[idx[winner]]
-    observed = np.isfinite(height)
-    height[~observed] = 0.0
-    colour, height = nearest_fill([colour.reshape(hh, ww, 3), height.reshape(hh, ww)], observed.reshape(hh, ww))
-    return colour, height
+    return projector(intrinsics, extrinsics, bounds, pixel_size)(color, depth)
 
 
 def normals_from_height(height: np.ndarray, pixel_size: float) -> np.ndarray:
