@@ -9,7 +9,7 @@ the intrinsics, an unsupported image encoding, an attempt without a frame) raise
 
 from __future__ import annotations
 
-import base64
+import binascii
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -130,6 +130,84 @@ def _json(msg: ScannedMessage, at: str) -> dict:
     return obj
 
 
+_DATA_KEY = b'"data"'
+
+
+def _image_json(msg: ScannedMessage, at: str) -> tuple[dict, Any]:
+    """An image message's JSON object and its base64 ``data`` field (bytes-like, or None if absent).
+
+    The ``data`` string holds nearly all of the message's bytes; when it is a plain string (one
+    ``"data"`` key, no escape inside) it is cut out and the rest parsed alone, which saves JSON's
+    scan over it. Anything else is parsed in full, as :func:`_json` does.
+    """
+    buf = msg.data
+    if msg.message_encoding == "json" and isinstance(buf, (bytes, bytearray)):
+        key = buf.find(_DATA_KEY)
+        if key >= 0:
+            i = key + len(_DATA_KEY)
+            while i < len(buf) and buf[i] in b" \t\r\n":
+                i += 1
+            if i < len(buf) and buf[i] == 0x3A:  # ':'
+                i += 1
+                while i < len(buf) and buf[i] in b" \t\r\n":
+                    i += 1
+                end = buf.find(b'"', i + 1) if i < len(buf) and buf[i] == 0x22 else -1
+                # the string holds no quote, so another "data" key can only be after it
+                if end > i and buf.find(b"\\", i + 1, end) < 0 and buf.find(_DATA_KEY, end) < 0:
+                    try:
+                        obj = json.loads(bytes(buf[:i]) + b'""' + bytes(buf[end + 1:]))
+                    except ValueError:
+                        obj = None
+                    if isinstance(obj, dict) and obj.get("data") == "":
+                        return obj, memoryview(buf)[i + 1:end]
+    obj = _json(msg, at)
+    return obj, obj.get("data")
+
+
+_B64_ALPHABET = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"
+_B64_VALUES = np.full(256, 255, dtype=np.uint8)
+_B64_VALUES[np.frombuffer(_B64_ALPHABET, np.uint8)] = np.arange(64, dtype=np.uint8)
+
+
+def _b64_numpy(value) -> bytes | np.ndarray | None:
+    """Base64 of plain alphabet characters (padding only at the end) decoded with numpy, about twice
+    as fast as :mod:`binascii` for a camera frame; None for anything else (the caller falls back)."""
+    import cv2
+
+    chars = np.frombuffer(value, dtype=np.uint8)
+    n = chars.size
+    if n < 4096 or n % 4:
+        return None
+    body = n - 4  # the last quad (which may hold padding) goes through binascii
+    six = cv2.LUT(chars[:body], _B64_VALUES).reshape(-1, 4)
+    if int(six.max()) == 255:
+        return None
+    tail = binascii.a2b_base64(bytes(chars[body:]), strict_mode=True)
+    out = np.empty(body // 4 * 3 + len(tail), dtype=np.uint8)
+    quads = out[:body // 4 * 3].reshape(-1, 3)
+    a, b, c, d = six[:, 0], six[:, 1], six[:, 2], six[:, 3]
+    np.bitwise_or(a << 2, b >> 4, out=quads[:, 0])
+    np.bitwise_or(b << 4, c >> 2, out=quads[:, 1])
+    np.bitwise_or(c << 6, d, out=quads[:, 2])
+    out[body // 4 * 3:] = np.frombuffer(tail, dtype=np.uint8)
+    return out
+
+
+def _b64(value: Any, at: str) -> bytes | np.ndarray:
+    """Base64 decode (as :func:`base64.b64decode`: characters outside the alphabet are discarded)."""
+    if value is None:
+        raise UserError(f"{at}: message lacks field 'data'")
+    try:
+        data = value.encode("ascii") if isinstance(value, str) else value
+        try:
+            fast = _b64_numpy(data)
+        except binascii.Error:
+            fast = None
+        return fast if fast is not None else binascii.a2b_base64(data)
+    except (binascii.Error, UnicodeEncodeError, TypeError, ValueError) as exc:
+        raise UserError(f"{at}: image data is not valid base64 ({exc})") from None
+
+
 def _field(obj: dict, key: str, at: str) -> Any:
     if key not in obj:
         raise UserError(f"{at}: message lacks field {key!r}")
@@ -179,14 +257,14 @@ class SslbenchLog:
 
     # -- decoding one message -------------------------------------------------------------------
     def _image(self, msg: ScannedMessage, at: str) -> np.ndarray:
-        obj = _json(msg, at)
+        obj, data = _image_json(msg, at)
         role = {L.TOPIC_COLOR: "color", L.TOPIC_DEPTH: "depth"}.get(msg.topic, "map")
         want = ((self.camera.width, self.camera.height) if role != "map"
                 else (self.log_shape[1], self.log_shape[0]))
         if msg.schema_name == "foxglove.CompressedImage":
             if role != "color":
                 raise UserError(f"{at}: CompressedImage is lossy and only accepted for colour, not {msg.topic}")
-            arr = decode_compressed(base64.b64decode(_field(obj, "data", at)), str(_field(obj, "format", at)), at)
+            arr = decode_compressed(_b64(data, at), str(_field(obj, "format", at)), at)
             w, h = arr.shape[1], arr.shape[0]
         else:
             w, h = int(_field(obj, "width", at)), int(_field(obj, "height", at))
@@ -195,7 +273,7 @@ class SslbenchLog:
             what = "intrinsics" if role != "map" else "heightmap of the log's bounds and pixel size"
             raise UserError(f"{at}: frame size {w}x{h} disagrees with the {what} ({want[0]}x{want[1]})")
         if arr is None:
-            arr = image_from_buffer(base64.b64decode(_field(obj, "data", at)), w, h, int(_field(obj, "step", at)),
+            arr = image_from_buffer(_b64(data, at), w, h, int(_field(obj, "step", at)),
                                     str(_field(obj, "encoding", at)), role, at)
         return arr
 
