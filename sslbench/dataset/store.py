@@ -234,7 +234,8 @@ class DatasetStore:
 
     def _write_attributes(self, info: dict, user: dict) -> None:
         """Rewrite the root attributes: one atomic replace of DATA/zarr.json."""
-        self._group.attrs.update({"sslbench": info, "user": user})
+        # one write for both keys (``attrs.update`` would rewrite zarr.json once per key)
+        self._group.update_attributes({"sslbench": info, "user": user})
         self._info, self._user = info, user
 
     def _on_disk(self) -> tuple[dict, dict]:
@@ -242,10 +243,11 @@ class DatasetStore:
         attrs = read_root_attrs(self.path)
         return attrs["sslbench"], attrs.get("user", {})
 
-    def _commit(self, **changes: Any) -> None:
-        """Apply ``changes`` to the ``sslbench`` attributes (committed counts, splits)."""
+    def _commit(self, user_changes: dict | None = None, **changes: Any) -> None:
+        """Apply ``changes`` to the ``sslbench`` attributes (committed counts, splits) and
+        ``user_changes`` to the user attributes, in one write."""
         _, user = self._on_disk()
-        self._write_attributes({**self._info, **changes}, user)
+        self._write_attributes({**self._info, **changes}, {**user, **(user_changes or {})})
 
     def get_attr(self, key: str, default: Any = None) -> Any:
         """A user attribute (JSON value) stored with the dataset."""
@@ -254,23 +256,33 @@ class DatasetStore:
     def set_attr(self, key: str, value: Any) -> None:
         """Store a JSON-able user attribute (ingest keeps its log hashes here)."""
         self._require_append()
-        try:
-            value = json.loads(json.dumps(value))
-        except (TypeError, ValueError) as exc:
-            raise UserError(f"attribute {key!r} is not JSON-serializable ({exc})") from None
+        value = self._json_attrs({key: value})[key]
         info, user = self._on_disk()
         if info.get("committed") != self._info.get("committed"):
             raise UserError(f"{self.path}: changed by another writer since it was opened; open it again")
         self._write_attributes(self._info, {**user, key: value})
 
+    @staticmethod
+    def _json_attrs(attrs: dict) -> dict:
+        """``attrs`` as plain JSON values; a value that is not JSON-able raises :class:`UserError`."""
+        out = {}
+        for key, value in attrs.items():
+            try:
+                out[key] = json.loads(json.dumps(value))
+            except (TypeError, ValueError) as exc:
+                raise UserError(f"attribute {key!r} is not JSON-serializable ({exc})") from None
+        return out
+
     # ----------------------------------------------------------------- appending
-    def append_episode(self, ep: Episode) -> range:
+    def append_episode(self, ep: Episode, user_attrs: dict | None = None) -> range:
         """Append one episode; the store is valid (and committed) when this returns.
 
         Everything is checked before anything is written; a bad attempt raises :class:`UserError`.
-        Returns the store indices of the new attempts.
+        ``user_attrs``: user attributes (as :meth:`set_attr`) to set in the same atomic write as the
+        committed counts (ingest records its logs so). Returns the store indices of the new attempts.
         """
         self._require_append()
+        user_attrs = self._json_attrs(user_attrs or {})
         hw = self.shape
         st = self.meta.storage
         eid = str(ep.episode_id)
@@ -321,8 +333,7 @@ class DatasetStore:
             columns["gt_q"] = gt_q
             columns["gt_action"] = gt_action.transpose(0, 3, 1, 2)
         self._ensure_gt_arrays(gt_q is not None)
-        for name, values in columns.items():
-            self._write_rows("attempts", name, n0, values)
+        writes = [("attempts", name, n0, values) for name, values in columns.items()]
         episode_columns = {
             "id": np.array([eid], dtype=object),
             "scene_seed": np.array([int(ep.scene_seed)], dtype=np.int64),
@@ -332,22 +343,38 @@ class DatasetStore:
             "background_color": ep.background_color.transpose(2, 0, 1)[None],
             "background_height": encode_height(np.asarray(ep.background_height, np.float32), st)[None],
         }
-        for name, values in episode_columns.items():
-            self._write_rows("episodes", name, e0, values)
-        self._commit(committed={"attempts": n1, "episodes": e0 + 1})
+        writes += [("episodes", name, e0, values) for name, values in episode_columns.items()]
+        self._write_all(writes)
+        self._commit(user_changes=user_attrs, committed={"attempts": n1, "episodes": e0 + 1})
         self._episode_ids.append(eid)
         self._episode_set.add(eid)
         return range(n0, n1)
 
     def _write_rows(self, group: str, name: str, start: int, values: np.ndarray) -> None:
         """Set the array's length to ``start + len(values)`` and write the rows from ``start``."""
-        arr = self._arrays(group)[name]
-        _grow(arr, start + len(values))
-        direct = self._direct(group, name)
-        if direct is not None:
-            direct.write(start, values)
-        else:
-            arr[start:start + len(values)] = values
+        self._write_all([(group, name, start, values)])
+
+    def _write_all(self, writes: list[tuple[str, str, int, np.ndarray]]) -> None:
+        """:meth:`_write_rows` for several arrays: map arrays chunk by chunk (:class:`DirectChunks`),
+        the others through zarr in one batch (one trip to zarr's event loop rather than one per array)."""
+        import asyncio
+
+        from zarr.core.sync import sync
+
+        jobs = []
+        for group, name, start, values in writes:
+            arr = self._arrays(group)[name]
+            _grow(arr, start + len(values))
+            direct = self._direct(group, name)
+            if direct is not None:
+                direct.write(start, values)
+            else:
+                jobs.append(arr.async_array.setitem(slice(start, start + len(values)), values))
+        if jobs:
+            async def _gather() -> None:
+                await asyncio.gather(*jobs)
+
+            sync(_gather())
 
     def _gt_stack(self, ep: Episode, name: str) -> np.ndarray | None:
         """The episode's stacked ground-truth map ``name``, checking it is given for all attempts or none."""
@@ -543,10 +570,16 @@ class _ArrayCache:
     def __init__(self, group):
         self.group = group
         self._open: dict = {}
+        self._absent: set = set()
         self.direct: dict = {}
 
     def __contains__(self, name: str) -> bool:
-        return name in self._open or name in self.group
+        # absence is remembered too (one writer at a time: only :meth:`create` adds arrays)
+        if name not in self._open and name not in self._absent:
+            if name in self.group:
+                return True
+            self._absent.add(name)
+        return name in self._open or name not in self._absent
 
     def __getitem__(self, name: str):
         if name not in self._open:
@@ -555,6 +588,7 @@ class _ArrayCache:
 
     def create(self, name: str, tail: tuple[int, ...], dtype, chunk_rows: int, level: int):
         self._open[name] = create_array(self.group, name, tail, dtype, chunk_rows, level)
+        self._absent.discard(name)
         return self._open[name]
 
 

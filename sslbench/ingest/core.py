@@ -28,6 +28,10 @@ from sslbench.ingest.heightmap import camera_rays, heightmap_shape, normals_from
 from sslbench.ingest.reader import Dropped, RawEpisode, SslbenchLog
 
 ATTR_KEY = "ingest"
+#: Blosc/zstd level of the stores ingest creates: for camera data (sensor noise) level 1 is about
+#: twice as fast to write as level 3 and no bigger (128x128 frames with 1 mm depth noise: 50 KB per
+#: attempt at level 1, 53 KB at level 3).
+ZSTD_LEVEL = 1
 
 
 @dataclass
@@ -196,7 +200,8 @@ def dataset_meta(log, geo: Geometry):
     source.setdefault("cell", m.get("cell"))
     data = {"resolution": list(geo.shape), "bounds": geo.bounds.tolist(), "pixel_size": geo.pixel_size,
             "camera": log.camera.to_dict(), "source": {k: source.get(k) for k in ("kind", "generator", "cell")},
-            "object_set": list(m.get("object_set") or []), "noise": m.get("noise")}
+            "object_set": list(m.get("object_set") or []), "noise": m.get("noise"),
+            "storage": {"zstd_level": ZSTD_LEVEL}}
     return validate(DatasetMeta, data, where=f"{log.path}: metadata")
 
 
@@ -233,13 +238,18 @@ class _Store:
         return self.store
 
 
-def _record(store, result: LogResult, episode_ids: list[str], complete: bool) -> None:
+def _records(store, result: LogResult, episode_ids: list[str], complete: bool) -> dict:
+    """The store's ``ingest`` attribute with this log's entry brought up to date."""
     logs = dict(store.get_attr(ATTR_KEY, {}) or {})
     entry = dict(logs.get(result.sha256, {}))
-    entry.update({"path": result.path, "episodes": episode_ids, "complete": complete,
+    entry.update({"path": result.path, "episodes": list(episode_ids), "complete": complete,
                   "attempts_dropped": result.attempts_dropped})
     logs[result.sha256] = entry
-    store.set_attr(ATTR_KEY, logs)
+    return logs
+
+
+def _record(store, result: LogResult, episode_ids: list[str], complete: bool) -> None:
+    store.set_attr(ATTR_KEY, _records(store, result, episode_ids, complete))
 
 
 def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s: float):
@@ -324,11 +334,11 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
         if not ep.attempts:
             continue
         store = target.ensure(log, geo)
-        store.append_episode(ep)
         ids.append(raw.episode_id)
+        # the log's record goes in the same atomic write as the episode's committed counts
+        store.append_episode(ep, user_attrs={ATTR_KEY: _records(store, result, ids, complete=False)})
         result.episodes_added += 1
         result.attempts_added += len(ep.attempts)
-        _record(store, result, ids, complete=False)
     result.dropped.extend(log.dropped)
     result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
