@@ -28,7 +28,15 @@ Randomness
 ----------
 Every random number is drawn from the ``torch.Generator`` passed in, on the generator's device, and
 moved to the input's device: the same generator state gives the same view. Pass a generator on the
-input's device (``torch.Generator(device="cuda")``) to keep the per-pixel draws on the GPU.
+input's device (``torch.Generator(device="cuda")``, as the training loop does) to keep the per-pixel
+draws on the GPU; with a CPU generator each draw is a blocking host-to-device copy.
+
+No host-device synchronization: with the generator on the input's device, :func:`weak`,
+:func:`strong`, :func:`warp_map` and :func:`map_pixels` never read device data back to the host
+(no ``item``/``tolist``/``bool`` of a tensor, no ops with data-dependent output shapes such as
+``bincount``, ``nonzero`` or boolean-mask indexing) and never copy host data to the device (no
+``torch.tensor(..., device=...)``; constants are Python numbers or fill kernels), so they only queue
+kernels (``tests/test_augment_sync.py``; on CUDA under ``torch.cuda.set_sync_debug_mode("error")``).
 
 Strong pipeline (order): RandAugment colour ops on RGB (2 distinct ops per sample, each with its own
 magnitude uniform in [0, 1] and, for the factor ops, a random sign), geometry, then noise: uniform
@@ -182,9 +190,14 @@ def to_original(points: torch.Tensor, tf: GeoTransform | None, size: tuple[int, 
 
 def _in_frame(points: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """(B, ...) bool: the (col, row) point (last axis) rounds to a pixel of the frame."""
+    return _cr_in_frame(points[..., 0], points[..., 1], size)
+
+
+def _cr_in_frame(col: torch.Tensor, row: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Bool: the point (col, row) rounds to a pixel of the frame."""
     h, w = size
-    r = torch.round(points)
-    return (r[..., 0] >= 0) & (r[..., 0] <= w - 1) & (r[..., 1] >= 0) & (r[..., 1] <= h - 1)
+    c, r = torch.round(col), torch.round(row)
+    return (c >= 0) & (c <= w - 1) & (r >= 0) & (r <= h - 1)
 
 
 def _size_of(src: GeoTransform | None, dst: GeoTransform | None, size) -> tuple[int, int] | None:
@@ -215,14 +228,21 @@ def map_pixels(pixels: torch.Tensor, src: GeoTransform | None, dst: GeoTransform
     return rc, inside
 
 
+def _scale_offset(sx: float, ox: float, sy: float, oy: float, device: torch.device) -> torch.Tensor:
+    """The (3, 3) float32 matrix ``[[sx, 0, ox], [0, sy, oy], [0, 0, 1]]``, built on ``device`` by
+    fill kernels: ``torch.tensor(..., device=cuda)`` would be a blocking host-to-device copy."""
+    m = torch.eye(3, device=device)
+    for (i, j), v in (((0, 0), sx), ((0, 2), ox), ((1, 1), sy), ((1, 2), oy)):
+        m[i, j].fill_(v)  # a Python number: a fill kernel (``m[i, j] = v`` copies from the host)
+    return m
+
+
 def _normalized(matrix: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """A pixel-coordinate matrix (B, 3, 3) as ``affine_grid``'s (B, 2, 3) theta (align_corners=False):
     pixel ``u = (x_n + 1) * W / 2 - 0.5``, so ``theta = P^-1 M P`` with ``P`` that map."""
     h, w = size
-    p = torch.tensor([[w / 2.0, 0.0, w / 2.0 - 0.5], [0.0, h / 2.0, h / 2.0 - 0.5], [0.0, 0.0, 1.0]],
-                     device=matrix.device)
-    p_inv = torch.tensor([[2.0 / w, 0.0, 1.0 / w - 1.0], [0.0, 2.0 / h, 1.0 / h - 1.0], [0.0, 0.0, 1.0]],
-                         device=matrix.device)
+    p = _scale_offset(w / 2.0, w / 2.0 - 0.5, h / 2.0, h / 2.0 - 0.5, matrix.device)
+    p_inv = _scale_offset(2.0 / w, 1.0 / w - 1.0, 2.0 / h, 1.0 / h - 1.0, matrix.device)
     return (p_inv @ matrix @ p)[:, :2]
 
 
@@ -235,8 +255,9 @@ def _pixel_grid(matrix: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 def _grid_in_frame(grid: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """(B, H, W) bool: the normalized grid point rounds to a pixel of the frame."""
     h, w = size
-    scale = torch.tensor([w / 2.0, h / 2.0], device=grid.device)
-    return _in_frame((grid + 1.0) * scale - 0.5, size)
+    col = (grid[..., 0] + 1.0) * (w / 2.0) - 0.5  # Python-number scales: no host-to-device copy
+    row = (grid[..., 1] + 1.0) * (h / 2.0) - 0.5
+    return _cr_in_frame(col, row, size)
 
 
 def warp_map(maps: torch.Tensor, src: GeoTransform | None, dst: GeoTransform | None,
@@ -368,12 +389,15 @@ def _to_levels(rgb: torch.Tensor) -> torch.Tensor:
 
 def equalize(rgb: torch.Tensor) -> torch.Tensor:
     """Histogram equalization per image and channel on 256 levels, PIL's lookup table, batched:
-    one ``bincount`` with per-(image, channel) offsets builds all (B, 3) histograms. Images whose channel has (almost) a single
-    level are left as they are."""
+    one ``scatter_add_`` into a (B * 3 * 256,) zero tensor with per-(image, channel) offsets builds
+    all (B, 3) histograms (not ``torch.bincount``, whose CUDA version reads the input's min and max
+    back to the host). Images whose channel has (almost) a single level are left as they are."""
     b, c, h, w = rgb.shape
     levels = _to_levels(rgb).reshape(b, c, h * w)
     offsets = 256 * torch.arange(b * c, device=rgb.device).reshape(b, c, 1)
-    hist = torch.bincount((levels + offsets).flatten(), minlength=b * c * 256).reshape(b, c, 256)
+    bins = (levels + offsets).flatten()
+    hist = torch.zeros(b * c * 256, dtype=torch.long, device=rgb.device)
+    hist = hist.scatter_add_(0, bins, torch.ones_like(bins)).reshape(b, c, 256)
     cum = hist.cumsum(-1)
     last = cum.argmax(dim=-1, keepdim=True)  # the highest level present
     step = (h * w - hist.gather(-1, last)) // 255
