@@ -366,6 +366,8 @@ class DatasetStore:
             arr = self._arrays(group)[name]
             _grow(arr, start + len(values))
             direct = self._direct(group, name)
+            if direct is None:
+                direct = self._direct_rows(group, name)
             if direct is not None:
                 direct.write(start, values)
             else:
@@ -556,6 +558,13 @@ class DatasetStore:
             cache.direct[name] = direct_chunks(cache[name])
         return cache.direct[name]
 
+    def _direct_rows(self, group: str, name: str) -> DirectRows | None:
+        """The cached :class:`DirectRows` writer of a small array (None: write through zarr)."""
+        cache = self._arrays(group)
+        if name not in cache.rows:
+            cache.rows[name] = direct_rows(cache[name])
+        return cache.rows[name]
+
     def _arrays(self, group: str) -> "_ArrayCache":
         if group == "attempts":
             return self._attempts
@@ -572,6 +581,7 @@ class _ArrayCache:
         self._open: dict = {}
         self._absent: set = set()
         self.direct: dict = {}
+        self.rows: dict = {}
 
     def __contains__(self, name: str) -> bool:
         # absence is remembered too (one writer at a time: only :meth:`create` adds arrays)
@@ -639,6 +649,105 @@ class DirectChunks:
             tmp = target.with_name(f".{target.name}.partial")
             tmp.write_bytes(self.codec.encode(values[j]))
             os.replace(tmp, target)
+
+
+class DirectRows:
+    """Row writes, without zarr's codec pipeline, for the small arrays (chunks of many rows).
+
+    Each chunk the rows fall in is taken from the last one this writer wrote (when its file is
+    unchanged since) or read from its file, updated, encoded with the array's own codecs and
+    replaced atomically, so zarr reads what this writes. :func:`direct_rows` returns None for any
+    layout it does not know, and zarr is used instead.
+    """
+
+    def __init__(self, arr, encode, decode, fill):
+        meta = arr.metadata
+        self.root = Path(arr.store_path.store.root) / arr.store_path.path
+        self.rows = int(meta.chunks[0])
+        self.tail = tuple(arr.shape[1:])
+        self.key = meta.chunk_key_encoding.encode_chunk_key
+        self.encode, self.decode, self.fill = encode, decode, fill
+        self._last: tuple[int, tuple, np.ndarray] | None = None  # chunk index, file stat, rows
+
+    def path(self, c: int) -> Path:
+        return self.root / self.key((int(c),) + (0,) * len(self.tail))
+
+    @staticmethod
+    def _stat(path: Path) -> tuple:
+        st = path.stat()
+        return st.st_ino, st.st_size, st.st_mtime_ns
+
+    def _chunk(self, c: int) -> np.ndarray:
+        path = self.path(c)
+        if self._last is not None and self._last[0] == c:
+            try:
+                if self._stat(path) == self._last[1]:
+                    return self._last[2]
+            except FileNotFoundError:
+                pass
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:  # zarr skips chunks that equal the fill value
+            return self.fill()
+        try:
+            return self.decode(raw)
+        except (RuntimeError, ValueError, TypeError) as exc:
+            raise UserError(f"{path}: chunk {c} is corrupt ({exc})") from None
+
+    def write(self, start: int, values: np.ndarray) -> None:
+        n, r = len(values), self.rows
+        for c in range(start // r, (start + n - 1) // r + 1):
+            block = self._chunk(c)
+            lo, hi = max(start, c * r), min(start + n, (c + 1) * r)
+            block[lo - c * r:hi - c * r] = values[lo - start:hi - start]
+            target = self.path(c)
+            tmp = target.with_name(f".{target.name}.partial")
+            tmp.write_bytes(self.encode(block))
+            os.replace(tmp, target)
+            self._last = (c, self._stat(target), block)
+
+
+def direct_rows(arr) -> DirectRows | None:
+    """:class:`DirectRows` for a numeric (bytes + Blosc) or string (vlen-utf8 + zstd) array on a
+    local store, chunked along axis 0 only; else None."""
+    import numcodecs
+    from zarr.codecs import BloscCodec, BytesCodec, VLenUTF8Codec, ZstdCodec
+    from zarr.storage import LocalStore
+
+    meta = arr.metadata
+    codecs = getattr(meta, "codecs", ())
+    if (not isinstance(arr.store_path.store, LocalStore) or len(codecs) != 2 or len(meta.chunks) != len(arr.shape)
+            or tuple(meta.chunks[1:]) != tuple(arr.shape[1:]) or not hasattr(meta.chunk_key_encoding, "encode_chunk_key")):
+        return None
+    shape = (int(meta.chunks[0]), *arr.shape[1:])
+    if isinstance(codecs[0], VLenUTF8Codec) and isinstance(codecs[1], ZstdCodec):
+        text, zstd = numcodecs.VLenUTF8(), numcodecs.Zstd(level=codecs[1].level, checksum=codecs[1].checksum)
+        fill_value = str(meta.fill_value)
+
+        def fill() -> np.ndarray:
+            return np.full(shape, fill_value, dtype=object)
+
+        def encode(block: np.ndarray) -> bytes:
+            return bytes(zstd.encode(text.encode(block)))
+
+        def decode(raw: bytes) -> np.ndarray:
+            return np.asarray(text.decode(zstd.decode(raw)), dtype=object).reshape(shape)
+
+        return DirectRows(arr, encode, decode, fill)
+    if not (isinstance(codecs[0], BytesCodec) and isinstance(codecs[1], BloscCodec)):
+        return None
+    dtype = np.dtype(arr.dtype)
+    if dtype.kind not in "biuf" or (dtype.itemsize > 1 and (codecs[0].endian is None
+                                                            or codecs[0].endian.value != sys.byteorder)):
+        return None
+    blosc = codecs[1]
+    codec = numcodecs.Blosc(cname=blosc.cname.name, clevel=blosc.clevel,
+                            shuffle={"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}[blosc.shuffle.name],
+                            blocksize=blosc.blocksize, typesize=dtype.itemsize)
+    fill_value = np.asarray(meta.fill_value, dtype=dtype)
+    return DirectRows(arr, lambda block: bytes(codec.encode(np.ascontiguousarray(block))),
+                      lambda raw: np.frombuffer(codec.decode(raw), dtype=dtype).reshape(shape).copy(),
+                      lambda: np.full(shape, fill_value, dtype=dtype))
 
 
 def direct_chunks(arr) -> DirectChunks | None:

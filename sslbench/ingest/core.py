@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import os
+import queue
+import threading
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -321,29 +324,90 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
     geo = target.geometry_for(log, resolution, bounds)
     ids: list[str] = []
     task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())
-    for raw in log.episodes():
-        bar.advance(task, len(raw.attempts))
-        if target.store is not None and target.store.has_episode(raw.episode_id):
-            result.episodes_skipped += 1
-            ids.append(raw.episode_id)
-            continue
-        if not raw.attempts:
-            result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
-            continue
-        ep = to_episode(raw, log, geo, str(path), result)
-        if not ep.attempts:
-            continue
-        store = target.ensure(log, geo)
-        ids.append(raw.episode_id)
-        # the log's record goes in the same atomic write as the episode's committed counts
-        store.append_episode(ep, user_attrs={ATTR_KEY: _records(store, result, ids, complete=False)})
-        result.episodes_added += 1
-        result.attempts_added += len(ep.attempts)
+
+    def projected() -> Iterator[tuple[RawEpisode, object, list[Dropped]]]:
+        """Each episode of the log with its store episode (None when it is not to be added)."""
+        for raw in log.episodes():
+            ep, drops = None, LogResult(result.path, result.sha256)
+            if raw.attempts and not (target.store is not None and target.store.has_episode(raw.episode_id)):
+                ep = to_episode(raw, log, geo, str(path), drops)
+            yield raw, ep, drops.dropped
+
+    with closing(read_ahead(projected())) as episodes:
+        for raw, ep, drops in episodes:
+            bar.advance(task, len(raw.attempts))
+            if target.store is not None and target.store.has_episode(raw.episode_id):
+                result.episodes_skipped += 1
+                ids.append(raw.episode_id)
+                continue
+            if not raw.attempts:
+                result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
+                continue
+            if ep is None:  # (an episode id the log repeats): project it now
+                ep = to_episode(raw, log, geo, str(path), result)
+            result.dropped.extend(drops)
+            if not ep.attempts:
+                continue
+            _append(target, log, geo, ep, raw, result, ids)
     result.dropped.extend(log.dropped)
     result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
         _record(target.store, result, ids, complete=True)
     return result
+
+
+def _append(target: _Store, log, geo: Geometry, ep, raw: RawEpisode, result: LogResult, ids: list[str]) -> None:
+    store = target.ensure(log, geo)
+    ids.append(raw.episode_id)
+    # the log's record goes in the same atomic write as the episode's committed counts
+    store.append_episode(ep, user_attrs={ATTR_KEY: _records(store, result, ids, complete=False)})
+    result.episodes_added += 1
+    result.attempts_added += len(ep.attempts)
+
+
+def read_ahead(items: Iterator, depth: int = 2) -> Iterator:
+    """``items``, made in a worker thread up to ``depth`` ahead of the consumer, in order.
+
+    Ingest reads and projects the next episodes (zstd, base64, numpy and OpenCV work that mostly
+    runs without the GIL) while the store writes the current one. An exception in the worker is
+    raised to the consumer where the item it failed to make would have come, so the episodes before
+    it are appended as they would be without the thread. Closing the iterator stops the worker.
+    """
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in items:
+                if not put((item, None)):
+                    return
+            put((done, None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            put((None, exc))
+
+    worker = threading.Thread(target=work, name="sslbench-ingest-read", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if exc is not None:
+                raise exc
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join(timeout=30)
 
 
 class _Bar:
