@@ -1,5 +1,6 @@
 # Table I's grid shape (75 configurations x 3 seeds = 225 runs) sized for a 2-core laptop:
-# 32x32 heightmaps, a tiny network, a few epochs; train sizes 60 and 240 stand in for 500 and 3000.
+# 32x32 heightmaps, a tiny network, 5 epochs; train sizes 60 and 240 stand in for 500 and 3000.
+# Measured on the 2-core dev machine (shared, load ~5): collect + 225 runs + report in about 15 minutes.
 #   sslbench ablate --grid recipes/quick.yaml --report reports/quick
 description: "Table I (quick): the paper's grid on 32x32 heightmaps, 60/240 train attempts, 40 eval"
 dataset:
@@ -18,10 +19,10 @@ dataset:
     workers: 2
     logs: datasets/quick-logs
 train:
-  epochs: 3
+  epochs: 5                 # the paper's 500 epochs do not fit 30 minutes for 225 runs on 2 cores ...
   device: cpu
   network: {widths: [8, 16], embed_dim: 16, head_hidden: 16}
-  optim: {batch_size: 4}
+  optim: {batch_size: 4, lr: 1.0e-3}   # ... so a 10x learning rate makes progress in 5 epochs (paper: 1e-4)
   augment: {weak_shift_px: 2.5, strong_shift_px: 7.5}   # the paper's 10/30 px at 128, scaled to 32
 grid:
   axes:

@@ -48,7 +48,7 @@ def run(quick: bool) -> list[Figure]:
 
     from sslbench.runner.engines import start_context
 
-    runs, epochs, resolution = (4, 2, 16) if quick else (8, 3, 32)
+    runs, epochs, resolution = (4, 8, 16) if quick else (8, 4, 32)
     t0 = time.perf_counter()
     if sys.platform.startswith("linux"):
         start_context("forkserver")  # once per ablate process: not a per-run cost
