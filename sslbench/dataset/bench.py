@@ -11,6 +11,9 @@ from sslbench.benchmarks import Figure
 
 RESOLUTION = 128
 LOAD_ATTEMPTS = 900
+#: ``--quick`` loads a split this size and scales its time to LOAD_ATTEMPTS (load time is linear in
+#: the attempts: one chunk read per map per attempt), saying so in the figure's detail.
+QUICK_LOAD_ATTEMPTS = 300
 ATTEMPTS_PER_EPISODE = 30
 NOISE = {"height_std_m": 0.001, "color_std": 2.0}
 LOAD_TARGET_S = 2.0
@@ -52,14 +55,15 @@ def run(quick: bool) -> list[Figure]:
     from sslbench.dataset.reader import load_split
     from sslbench.dataset.splits import make_split
 
+    load_attempts = QUICK_LOAD_ATTEMPTS if quick else LOAD_ATTEMPTS
     clean_episodes = 5 if quick else LOAD_ATTEMPTS // ATTEMPTS_PER_EPISODE
-    copies = LOAD_ATTEMPTS // (clean_episodes * ATTEMPTS_PER_EPISODE)
+    copies = load_attempts // (clean_episodes * ATTEMPTS_PER_EPISODE)
     noisy_episodes = 2 if quick else 10
     with tempfile.TemporaryDirectory(prefix="sslbench-bench-dataset-") as tmp:
         clean = Path(tmp) / "clean"
         noisy = Path(tmp) / "noisy"
         n = write_dataset(clean, clean_episodes, 0, None, copies=copies)
-        make_split(clean, train=LOAD_ATTEMPTS, eval=0, seed=0)
+        make_split(clean, train=load_attempts, eval=0, seed=0)
         # every attempt is stored on its own, so copies take as much room as distinct attempts
         figures = [bytes_figure("dataset.bytes_per_attempt", clean, n, True)]
         n_noisy = write_dataset(noisy, noisy_episodes, 1, NOISE)
@@ -70,7 +74,12 @@ def run(quick: bool) -> list[Figure]:
         shape = "x".join(str(s) for s in tensors.states.shape)
         del tensors
         source = "distinct" if copies == 1 else f"{n // copies} distinct, appended {copies}x"
+        detail = f"states {shape} float32 from a {n}-attempt store ({source})"
+        if load_attempts != LOAD_ATTEMPTS:
+            detail = (f"quick: a {load_attempts}-attempt split loaded in {seconds:.2f} s, scaled x"
+                      f"{LOAD_ATTEMPTS / load_attempts:g} to {LOAD_ATTEMPTS} (load time is linear in the "
+                      f"attempts; the full bench loads 900); {detail}")
+            seconds *= LOAD_ATTEMPTS / load_attempts
         figures.insert(0, Figure(name="dataset.load_900_split_s", value=seconds, unit="s",
-                                 target=f"< {LOAD_TARGET_S:.0f} s", ok=seconds < LOAD_TARGET_S,
-                                 detail=f"states {shape} float32 from a {n}-attempt store ({source})"))
+                                 target=f"< {LOAD_TARGET_S:.0f} s", ok=seconds < LOAD_TARGET_S, detail=detail))
     return figures
