@@ -62,6 +62,14 @@ class SSLConfig(StrictModel):
     freematch_momentum: float = 0.95
     pseudo_label_net: Literal["train", "ema"] = "train"
     unlabeled_weight: float = 1.0
+    flexmatch_warmup: bool = Field(
+        True, description="FlexMatch warm-up (USB's thresh_warmup): beta(c) = sigma(c) / max(sigma(0), sigma(1), "
+        "n_unused), the not-yet-counted entries take part in the normalizer; False divides by max_c sigma(c) "
+        "only (PseudoLabeler's flexmatch_warmup; docs/method.md)")
+    soft_normalization: Literal["mean", "max"] = Field(
+        "mean", description="with soft=True: 'mean' scales the per-image softmax of the kept pixels' confidences "
+        "by their number (mean weight 1, lambda can exceed 1); 'max' divides by the image's largest weight "
+        "(lambda in (0, 1]) (PseudoLabeler's soft_normalization; docs/method.md)")
 
 
 class TrainConfig(StrictModel):
