@@ -132,6 +132,29 @@ def test_interrupted_append_leaves_earlier_episodes_valid(tmp_path, monkeypatch,
     np.testing.assert_array_equal(again.attempt(0).color, first.attempts[0].color)
 
 
+def test_half_written_chunks_past_the_commit_are_harmless(tmp_path):
+    """Map chunks of new attempts are written in place (not replaced atomically): a crash can leave
+    them half-written, and that must not matter, since they lie past the committed count."""
+    rng = np.random.default_rng(3)
+    store = new_store(tmp_path)
+    first = random_episode(rng, "ep0")
+    store.append_episode(first)
+    fingerprint = store.fingerprint()
+    root = tmp_path / "ds"
+    for name, dims in (("color", 4), ("height", 3), ("normals", 4)):  # attempts 3, 4 killed mid-write
+        for i in (3, 4):
+            (root / "attempts" / name / ".".join(["c", str(i)] + ["0"] * (dims - 1))).write_bytes(b"\x02\x01junk")
+    back = DatasetStore.open(root, mode="a")
+    assert back.num_attempts == 3 and back.fingerprint() == fingerprint
+    validate_store(back)
+    second = random_episode(rng, "ep1", attempts=2)
+    assert back.append_episode(second) == range(3, 5)
+    validate_store(root)
+    again = DatasetStore.open(root)
+    np.testing.assert_array_equal(again.attempt(4).color, second.attempts[1].color)
+    np.testing.assert_array_equal(again.attempt(3).color, second.attempts[0].color)
+
+
 @pytest.mark.parametrize("field,mutate,expected", [
     ("height", lambda a: a.height.__setitem__((2, 3), np.nan), "attempt 1: height has 1 non-finite"),
     ("pixel", lambda a: setattr(a, "pixel", (HW[0], 0)), "attempt 1: pixel (row 12, col 0) is outside"),

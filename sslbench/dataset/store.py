@@ -9,9 +9,10 @@ Layout (see datasets/README.md)::
     DATA/episodes/background_color (E, 3, H, W), background_height (E, H, W), one chunk per episode
     DATA/splits/<name>/{indices,neg_image,neg_pixels,neg_actions}
 
-Crash safety: every file is replaced atomically (zarr's local store does so, and so does
-:class:`DirectChunks`), and ``append_episode`` writes the arrays first and the committed counts
-(``sslbench.committed``) last. Arrays grow in steps of ``GROW_ROWS`` rows; readers and ``validate``
+Crash safety: every file that holds committed data is replaced atomically (zarr's local store does
+so, and so do :class:`DirectChunks` and :class:`DirectRows`; the one-row chunks of new attempts,
+which no reader looks at before the commit, are written in place), and ``append_episode`` writes the
+arrays first and the committed counts (``sslbench.committed``) last. Arrays grow in steps of ``GROW_ROWS`` rows; readers and ``validate``
 trust only the committed counts, so a process killed mid-episode leaves every earlier episode
 readable, and the next append overwrites the uncommitted tail.
 """
@@ -366,10 +367,12 @@ class DatasetStore:
             arr = self._arrays(group)[name]
             _grow(arr, start + len(values))
             direct = self._direct(group, name)
-            if direct is None:
-                direct = self._direct_rows(group, name)
+            committed = self.num_attempts if group == "attempts" else self.num_episodes
             if direct is not None:
-                direct.write(start, values)
+                # one row per chunk: the chunks of rows past the committed count hold no committed data
+                direct.write(start, values, in_place=start >= committed)
+            elif (rows := self._direct_rows(group, name)) is not None:
+                rows.write(start, values)  # chunks of many rows, committed ones among them: replaced atomically
             else:
                 jobs.append(arr.async_array.setitem(slice(start, start + len(values)), values))
         if jobs:
@@ -642,10 +645,17 @@ class DirectChunks:
                 raise UserError(f"{self.path(i)}: chunk of row {int(i)} is corrupt ({exc})") from None
         return out
 
-    def write(self, start: int, values: np.ndarray) -> None:
+    def write(self, start: int, values: np.ndarray, in_place: bool = False) -> None:
+        """Write rows from ``start``, each chunk file replaced atomically; ``in_place``: written
+        directly instead, for rows past the committed count (readers do not look at them, and a
+        chunk that a crash left half-written is rewritten by the next append)."""
         values = np.ascontiguousarray(values, dtype=self.dtype)
         for j in range(len(values)):
             target = self.path(start + j)
+            if in_place:
+                with open(target, "wb") as f:
+                    f.write(self.codec.encode(values[j]))
+                continue
             tmp = target.with_name(f".{target.name}.partial")
             tmp.write_bytes(self.codec.encode(values[j]))
             os.replace(tmp, target)
