@@ -266,3 +266,30 @@ def test_not_mcap_and_cli_exit_codes(tmp_path):
     assert wide.exit_code == 0 and DatasetStore.open(tmp_path / "d4").shape == (16, 16)
     bad = runner.invoke(app, ["ingest", str(path), "--out", str(tmp_path / "d5"), "--bounds", "1,0,0,1,0,1"])
     assert isinstance(bad.exception, UserError) and "--bounds" in str(bad.exception)
+
+
+def test_read_ahead_keeps_order_and_raises_where_the_item_failed():
+    from sslbench.ingest.core import read_ahead
+
+    def items():
+        yield 1
+        yield 2
+        raise UserError("bad third item")
+
+    got = []
+    with pytest.raises(UserError, match="bad third item"):
+        for x in read_ahead(items()):
+            got.append(x)
+    assert got == [1, 2]
+
+    made = []
+
+    def many():
+        for i in range(1000):
+            made.append(i)
+            yield i
+
+    it = read_ahead(many(), depth=2)
+    assert next(it) == 0
+    it.close()  # stops the worker: it makes at most a few items ahead
+    assert len(made) < 10

@@ -326,12 +326,16 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
     task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())
 
     def projected() -> Iterator[tuple[RawEpisode, object, list[Dropped]]]:
-        """Each episode of the log with its store episode (None when it is not to be added)."""
-        for raw in log.episodes():
-            ep, drops = None, LogResult(result.path, result.sha256)
-            if raw.attempts and not (target.store is not None and target.store.has_episode(raw.episode_id)):
-                ep = to_episode(raw, log, geo, str(path), drops)
-            yield raw, ep, drops.dropped
+        """Each episode of the log with its store episode (None when it is not to be added).
+
+        Three stages in three threads: reading and decoding the log, projecting, writing the store.
+        """
+        with closing(read_ahead(log.episodes())) as raws:
+            for raw in raws:
+                ep, drops = None, LogResult(result.path, result.sha256)
+                if raw.attempts and not (target.store is not None and target.store.has_episode(raw.episode_id)):
+                    ep = to_episode(raw, log, geo, str(path), drops)
+                yield raw, ep, drops.dropped
 
     with closing(read_ahead(projected())) as episodes:
         for raw, ep, drops in episodes:
