@@ -13,8 +13,10 @@ Read top to bottom:
 Choices (where the paper leaves room):
 - The encoder is shared; it is trained by the critic losses. The actor head sees the embedding detached, and
   its losses flow through the critic head without updating it (``backward(inputs=...)`` per parameter group).
-- L^u_critic scores the strong view's deterministic action pi(s_hat) (detached), matching the pseudo-labels,
-  which score the weak view's deterministic action; L^u_actor uses a reparameterized sample A ~ pi(.|s_hat).
+- In Eq. 2 both losses score Q(s_hat, pi(s_hat)) at one reparameterized sample A ~ pi(.|s_hat) of the
+  actor, from a single critic forward (``unlabeled_losses``): the critic loss sees A as a constant (it
+  updates only the encoder and critic head), the actor loss moves A through the critic without updating
+  it. The pseudo-labels score the weak view's deterministic action (the network's best guess).
 - A labeled pixel that leaves the weak view drops out of the labeled losses (weight 0 for that sample).
 - With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi.
 
@@ -139,6 +141,24 @@ def labeled_losses(net: ConvSAC, emb: Tensor, pixels: Tensor, actions: Tensor, r
     return critic, actor, logp.flatten()
 
 
+def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, alpha: Tensor,
+                     gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq. 2 on the strong view's embedding ``emb_s``, with one critic forward for both losses.
+
+    ``Q(s_hat, pi(s_hat))`` is evaluated once, at a reparameterized sample ``A ~ pi(.|s_hat)`` of the actor
+    (which sees the embedding detached); the same map is the critic loss's prediction and the actor loss's
+    Q term. The caller backpropagates the critic loss into the critic parameters only (encoder + critic
+    head: the action then acts as a constant) and the actor loss into the actor parameters only (the
+    critic head passes the gradient to the action without being updated). Returns (critic loss, actor
+    loss, log pi (B, H, W)).
+    """
+    a_s, logp_s = net.sample(emb_s.detach(), gen)
+    q_s = net.critic(emb_s, a_s)
+    critic = losses.unlabeled_critic_loss(lam, target, q_s)
+    actor = losses.unlabeled_actor_loss(lam, logp_s, q_s, alpha)
+    return critic, actor, logp_s
+
+
 def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str, Tensor]:
     """One joint update; returns detached scalar tensors (no host sync)."""
     from sslbench import augment
@@ -190,14 +210,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
             lam = learner.labeler.weights(mask_s & valid_s, confidence(q_hat_s), valid_s & ~labeled_s)
             target_s = pseudo_labels(q_hat_s)
         # 2d. unlabeled losses on the strong view (Eq. 2)
-        emb_s = net.encode(strong.states)
-        with torch.no_grad():
-            a_det = net.deterministic(emb_s.detach())
-        q_s = net.critic(emb_s, a_det)
-        critic_u = losses.unlabeled_critic_loss(lam, target_s, q_s)
-        emb_s_d = emb_s.detach()
-        a_s, logp_s = net.sample(emb_s_d, gen)
-        actor_u = losses.unlabeled_actor_loss(lam, logp_s, net.critic(emb_s_d, a_s), alpha)
+        critic_u, actor_u, logp_s = unlabeled_losses(net, net.encode(strong.states), lam, target_s, alpha, gen)
         logps.append(logp_s.flatten())
 
     # 3. joint losses and the updates
@@ -206,7 +219,8 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     actor_loss = actor_l + w_u * actor_u
     learner.critic_opt.zero_grad(set_to_none=True)
     learner.actor_opt.zero_grad(set_to_none=True)
-    actor_loss.backward(inputs=net.actor_parameters())
+    # the two losses share the strong view's critic forward: keep the graph for the second backward
+    actor_loss.backward(inputs=net.actor_parameters(), retain_graph=use_ssl)
     critic_loss.backward(inputs=net.critic_parameters())
     learner.critic_opt.step()
     learner.actor_opt.step()
