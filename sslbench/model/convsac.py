@@ -5,6 +5,14 @@ Actor: 1x1 convolutions -> per-pixel Gaussian (mean, log-std) over 3 pre-squash 
 squashes a sample into ``[euler_low, euler_high]``; ``log pi`` carries the tanh change-of-variables term.
 Critic: the action map (scaled to [-1, 1]) concatenated with the embedding, 1x1 convolutions, sigmoid.
 Episodes are one grasp long: no target network, no bootstrapping.
+
+Layout: a 1x1 convolution is a matrix product over pixels, so the heads (and the encoder's last 1x1
+layer) run on pixel columns ``(C, B*H*W)``: ``weight (C_out, C_in) @ x + bias``, one GEMM per layer
+instead of a convolution per image. ``encode`` returns the embedding as a (B, E, H, W) view of its
+columns (channel-major memory), so the heads read it without a copy. The critic's first layer on
+``[emb, a]`` is computed as ``W_emb @ emb + W_a @ a + b`` (the same layer split by input channels), so
+that a gradient that only needs to reach the action does not compute the embedding's part. The
+parameters are still the ``nn.Conv2d`` modules (state dicts unchanged).
 """
 
 from __future__ import annotations
@@ -70,15 +78,40 @@ class PixelEncoder(nn.Module):
         for block, skip in zip(self.up, reversed(skips[:-1])):
             x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
             x = block(torch.cat([x, skip], dim=1))
-        return self.out(x)
+        b, _, h, w = x.shape
+        return to_maps(pointwise(self.out, to_columns(x)), b, h, w)
+
+
+def to_columns(maps: Tensor) -> Tensor:
+    """(B, C, H, W) -> pixel columns (C, B*H*W); a view, no copy, when ``maps`` is channel-major."""
+    return maps.transpose(0, 1).reshape(maps.shape[1], -1)
+
+
+def to_maps(columns: Tensor, b: int, h: int, w: int) -> Tensor:
+    """Pixel columns (C, B*H*W) -> a (B, C, H, W) view."""
+    return columns.view(-1, b, h, w).transpose(0, 1)
+
+
+def pointwise(conv: nn.Conv2d, x: Tensor) -> Tensor:
+    """A 1x1 convolution on pixel columns (C_in, N) -> (C_out, N): ``weight @ x + bias``."""
+    return torch.addmm(conv.bias[:, None], conv.weight.flatten(1), x)
 
 
 def _head(cin: int, hidden: int, cout: int) -> nn.Sequential:
+    """Three 1x1 convolutions with ReLU between them (run by :func:`run_head` on pixel columns)."""
     return nn.Sequential(
         nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True),
         nn.Conv2d(hidden, hidden, 1), nn.ReLU(inplace=True),
         nn.Conv2d(hidden, cout, 1),
     )
+
+
+def run_head(head: nn.Sequential, first: Tensor) -> Tensor:
+    """A head on pixel columns, given its first layer's output ``first`` (hidden, N)."""
+    x = first
+    for layer in head[1:]:
+        x = torch.relu_(x) if isinstance(layer, nn.ReLU) else pointwise(layer, x)
+    return x
 
 
 class ConvSAC(nn.Module):
@@ -108,7 +141,9 @@ class ConvSAC(nn.Module):
 
     def actor(self, emb: Tensor) -> tuple[Tensor, Tensor]:
         """Pre-squash Gaussian ``(mean, log_std)``, each (B, 3, H, W); log-std clamped."""
-        mean, log_std = self.actor_head(emb).chunk(2, dim=1)
+        b, _, h, w = emb.shape
+        out = run_head(self.actor_head, pointwise(self.actor_head[0], to_columns(emb)))
+        mean, log_std = to_maps(out, b, h, w).chunk(2, dim=1)
         return mean, log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
 
     def squash(self, u: Tensor) -> Tensor:
@@ -133,8 +168,12 @@ class ConvSAC(nn.Module):
 
     def critic(self, emb: Tensor, a: Tensor) -> Tensor:
         """Q map in (0, 1), (B, H, W), of action map ``a`` (B, 3, H, W)."""
+        b, e, h, w = emb.shape
         a_n = (a - self.action_mid) / self.action_half
-        return torch.sigmoid(self.critic_head(torch.cat([emb, a_n], dim=1))).squeeze(1)
+        layer = self.critic_head[0]
+        weight = layer.weight.flatten(1)  # (hidden, E + 3): the embedding's columns, then the action's
+        first = torch.addmm(layer.bias[:, None], weight[:, :e], to_columns(emb)).addmm_(weight[:, e:], to_columns(a_n))
+        return torch.sigmoid(run_head(self.critic_head, first)).view(b, h, w)
 
     def forward(self, s: Tensor) -> tuple[Tensor, Tensor]:
         """Deterministic policy output: ``(Q(s, pi(s)) (B, H, W), pi(s) (B, 3, H, W))``."""
