@@ -27,8 +27,6 @@ bin and computes exactly the numbers of an uninterrupted one; a rerun with more 
 
 from __future__ import annotations
 
-import contextlib
-import inspect
 import json
 import math
 import time
@@ -84,41 +82,10 @@ def collect_config(cfg: OnlineConfig, out: Path):
 
 
 def run_bin(ccfg, index: int, cap: int, policy, on_attempt: Callable) -> dict:
-    """One bin through ``run_episode`` with the per-attempt hook."""
-    from sslbench.sim import collect
+    """One bin: episode ``index`` of ``run_episode``, with the per-attempt hook."""
+    from sslbench.sim.collect import run_episode
 
-    if "on_attempt" in inspect.signature(collect.run_episode).parameters:
-        return collect.run_episode(ccfg, index, cap, policy, on_attempt=on_attempt)
-    with _attempt_hook_shim(policy, on_attempt) as shim_policy:  # TEMPORARY, until run_episode has on_attempt
-        return collect.run_episode(ccfg, index, cap, shim_policy)
-
-
-@contextlib.contextmanager
-def _attempt_hook_shim(policy, on_attempt):
-    """TEMPORARY stand-in for ``run_episode(..., on_attempt=...)``: sees the observation and choice through
-    the policy and the pick by wrapping ``sslbench.sim.suction.attempt`` for the episode's duration (the
-    hook then runs just before the attempt is logged instead of just after; nothing it does is logged)."""
-    from sslbench.sim import suction
-
-    seen: dict[str, Any] = {}
-
-    def shim_policy(obs, rng):
-        choice = policy(obs, rng)
-        seen["obs"], seen["choice"] = obs, choice
-        return choice
-
-    original = suction.attempt
-
-    def attempt(*args, **kwargs):
-        pick = original(*args, **kwargs)
-        on_attempt(seen["obs"], seen["choice"], pick)
-        return pick
-
-    suction.attempt = attempt
-    try:
-        yield shim_policy
-    finally:
-        suction.attempt = original
+    return run_episode(ccfg, index, cap, policy, on_attempt=on_attempt)
 
 
 def _seed(seed: int, stream: int) -> int:
