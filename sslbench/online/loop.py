@@ -96,11 +96,11 @@ def _seed(seed: int, stream: int) -> int:
 
 def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) -> dict:
     """Run (or resume, or extend) the online run in ``out_dir``; returns result.json."""
-    from sslbench.model.checkpoint import FORMAT, FORMAT_VERSION, build_model, read_checkpoint, state_from_arrays
+    from sslbench.model.checkpoint import (FORMAT, FORMAT_VERSION, Policy, build_model, read_checkpoint,
+                                           state_from_arrays)
     from sslbench.model.convsac import ConvSAC
     from sslbench.online.buffer import ReplayBuffer
     from sslbench.online.metrics import TrailingMetrics
-    from sslbench.model.checkpoint import Policy
     from sslbench.online.policy import OnlinePolicy
     from sslbench.train.loop import _save_bytes, resolve_device
     from sslbench.train.step import Learner, train_step
