@@ -3,7 +3,8 @@
 The log holds boxes in a bin seen by a top-down camera, with 1 mm depth noise so that every frame is
 different (as a real camera's are). The figure is the whole ``ingest_logs`` call (hash, sequential
 read, decode, projection, normals, store append) after the imports are warm. The detail also gives
-the rate of reading + projection alone, so the store's share is visible.
+the CPU time per attempt (so a figure taken on a loaded machine can be judged) and the rate of
+reading + projection alone in one thread, so the store's share is visible.
 """
 
 from __future__ import annotations
@@ -70,12 +71,14 @@ def run(quick: bool) -> list[Figure]:
     with tempfile.TemporaryDirectory(prefix="sslbench-ingest-bench-") as tmp:
         log = Path(tmp) / "bench.mcap"
         n = write_bench_log(log, episodes, attempts)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         report = ingest_logs([log], Path(tmp) / "data", resolution=RESOLUTION)
         rate = report.attempts_added / (time.perf_counter() - t0)
+        cpu_ms = (time.process_time() - c0) * 1e3 / max(report.attempts_added, 1)
         alone = read_and_project_rate(log)
         size_mb = log.stat().st_size / 1e6
     ok = report.attempts_added == n and rate >= TARGET
     return [Figure("ingest.attempts_per_s", rate, "attempts/s", f">= {TARGET:g} at {RESOLUTION}x{RESOLUTION}", ok,
                    f"{n} attempts of 320x240 frames in {episodes} episodes ({size_mb:.1f} MB log); "
-                   f"read+project alone {alone:.0f}/s")]
+                   f"{cpu_ms:.1f} ms CPU per attempt (all threads: read, project and store run in three); "
+                   f"read+project alone (one thread) {alone:.0f}/s")]
