@@ -1,6 +1,6 @@
 # Table I's grid shape (75 configurations x 3 seeds = 225 runs) sized for a 2-core laptop:
 # 32x32 heightmaps, a tiny network, 5 epochs; train sizes 60 and 240 stand in for 500 and 3000.
-# Measured on the 2-core dev machine (shared, load ~5): collect + 225 runs + report in about 15 minutes.
+# Measured on the 2-core dev machine (shared with other jobs, load ~6): collect + 225 runs + report in 12m45s.
 #   sslbench ablate --grid recipes/quick.yaml --report reports/quick
 description: "Table I (quick): the paper's grid on 32x32 heightmaps, 60/240 train attempts, 40 eval"
 dataset:
