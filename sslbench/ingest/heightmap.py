@@ -86,8 +86,8 @@ class Projector:
 
     The world-frame rays of every camera pixel, and the pixels whose ray (at any positive depth)
     passes through the bounds, grown by ``MARGIN_M`` so that no float32 rounding can leave a point
-    out: for a camera that sees more than the bin, most pixels can never land in the heightmap and
-    are not looked at again. The points of the pixels kept get exactly the arithmetic and the
+    out; the pixels that can never land in the heightmap (few for a top-down camera over tall
+    bounds, most for one that sees far past the bin) are not looked at again. The points of the pixels kept get exactly the arithmetic and the
     bounds test that they would get over the whole image, in the same (row-major) order, so the
     heightmap is the same as without the preselection.
     """
