@@ -2,14 +2,19 @@
 contextual curriculum, soft weighting and top-k.
 
 ``ssl.step_ratio`` times whole training steps (``sslbench.train.step.train_step``), FixMatch
-against ON, at batch 4 and 128 x 128 (quick: 64 x 64), interleaved, best of N. The three overheads
-differ from their base only inside the PseudoLabeler, so they are measured there, where the
-difference is not drowned in the step's timing noise: (time of select + weights with the option -
-without it) / time of one SSL step.
+against ON, at batch 4 and 128 x 128 (quick: 64 x 64): one warm-up step each, then N repetitions
+with the two steps interleaved (ON, SSL, ON, SSL, ...) so that load drifts on a shared machine hit
+both alike. The figure is the ratio of the medians. On a CPU with one torch thread the step time is
+the process's CPU time (the step's own work: a step that other processes keep off the core is not
+counted as slower); with more threads or on CUDA it is wall-clock time (synchronized). The detail
+gives medians and minima of both clocks. The three overheads differ from their base only inside the
+PseudoLabeler, so they are measured there, where the difference is not drowned in the step's timing
+noise: (time of select + weights with the option - without it) / time of one SSL step.
 """
 
 from __future__ import annotations
 
+import statistics
 import time
 from typing import Callable
 
@@ -28,19 +33,29 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _best_times(fns: dict[str, Callable[[], object]], reps: int, device: torch.device) -> dict[str, float]:
+def _best_times(fns: dict[str, Callable[[], object]], reps: int, device: torch.device,
+                clock: str = "wall") -> dict[str, float]:
     """Best-of-``reps`` seconds per function, the functions interleaved so load drifts hit all alike."""
+    times = _interleaved_times(fns, reps, device)
+    return {name: min(t[clock]) for name, t in times.items()}
+
+
+def _interleaved_times(fns: dict[str, Callable[[], object]], reps: int,
+                       device: torch.device) -> dict[str, dict[str, list[float]]]:
+    """Per function, ``{"wall": [...], "cpu": [...]}`` seconds of ``reps`` calls after one warm-up call,
+    the functions interleaved in each repetition."""
     for fn in fns.values():  # warm-up
         fn()
-    best = {name: float("inf") for name in fns}
+    out = {name: {"wall": [], "cpu": []} for name in fns}
     for _ in range(reps):
         for name, fn in fns.items():
             _sync(device)
-            t0 = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.process_time()
             fn()
             _sync(device)
-            best[name] = min(best[name], time.perf_counter() - t0)
-    return best
+            out[name]["wall"].append(time.perf_counter() - w0)
+            out[name]["cpu"].append(time.process_time() - c0)
+    return out
 
 
 def _step_fns(res: int, device: torch.device, variants: dict[str, dict]) -> dict[str, Callable[[], object]]:
@@ -80,15 +95,26 @@ def _labeler_fns(res: int, device: torch.device, variants: dict[str, dict],
 def run(quick: bool) -> list[Figure]:
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     res = 64 if quick else 128
-    step_reps, lab_reps = (3, 10) if quick else (6, 30)
+    step_reps, lab_reps = (3, 10) if quick else (7, 30)
     where = f"batch {BATCH}, {res}x{res}, {device.type}"
 
-    step = _best_times(_step_fns(res, device, {"on": {"variant": "on"}, "fixmatch": {"variant": "fixmatch"}}),
-                       step_reps, device)
-    ratio = step["fixmatch"] / step["on"]
+    times = _interleaved_times(_step_fns(res, device, {"on": {"variant": "on"}, "fixmatch": {"variant": "fixmatch"}}),
+                               step_reps, device)
+    threads = torch.get_num_threads()
+    clock = "cpu" if device.type == "cpu" and threads == 1 else "wall"
+    med = {name: {c: statistics.median(v) for c, v in t.items()} for name, t in times.items()}
+    low = {name: {c: min(v) for c, v in t.items()} for name, t in times.items()}
+    ratio = med["fixmatch"][clock] / med["on"][clock]
+
+    def clock_detail(c: str) -> str:
+        return (f"{c} median FixMatch {med['fixmatch'][c] * 1e3:.0f} ms / ON {med['on'][c] * 1e3:.0f} ms "
+                f"= {med['fixmatch'][c] / med['on'][c]:.2f}, min {low['fixmatch'][c] * 1e3:.0f} / "
+                f"{low['on'][c] * 1e3:.0f} ms = {low['fixmatch'][c] / low['on'][c]:.2f}")
+
     figures = [Figure("ssl.step_ratio", ratio, "x", "<= 2.2", ratio <= 2.2,
-                      f"FixMatch step {step['fixmatch'] * 1e3:.1f} ms / ON step {step['on'] * 1e3:.1f} ms; {where}, "
-                      f"best of {step_reps}")]
+                      f"{clock_detail(clock)}; {clock_detail('wall' if clock == 'cpu' else 'cpu')}; {where}, "
+                      f"{threads} thread(s), {step_reps} interleaved repetitions after a warm-up, "
+                      f"figure = {clock} medians")]
 
     variants = {
         "flex": {"variant": "flexmatch"}, "flex_ctx": {"variant": "flexmatch", "contextual": True},
@@ -96,8 +122,9 @@ def run(quick: bool) -> list[Figure]:
         "fix": {"variant": "fixmatch"}, "fix_soft": {"variant": "fixmatch", "soft": True},
         "fix_top100": {"variant": "fixmatch", "topk": 100},
     }
-    lab = _best_times(_labeler_fns(res, device, variants, num_samples=256 if quick else 1024), lab_reps, device)
-    ssl_step = step["fixmatch"]
+    lab = _best_times(_labeler_fns(res, device, variants, num_samples=256 if quick else 1024), lab_reps, device,
+                     clock)
+    ssl_step = low["fixmatch"][clock]  # best of, like the labeler times (the smaller, stricter denominator)
 
     def overhead(name: str, option: str, base: str, what: str) -> Figure:
         value = max(0.0, lab[option] - lab[base]) / ssl_step

@@ -183,7 +183,6 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     lab_pixels = torch.stack([lab_pixels[:, 0].clamp(0, shape[0] - 1), lab_pixels[:, 1].clamp(0, shape[1] - 1)], 1)
     critic_l, actor_l, logp_l = labeled_losses(net, emb, lab_pixels, lab_actions, batch.rewards,
                                                lab_weight, alpha, gen)
-    logps = [logp_l]
 
     critic_u = actor_u = fraction = zero
     if use_ssl:
@@ -210,8 +209,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
             lam = learner.labeler.weights(mask_s & valid_s, confidence(q_hat_s), valid_s & ~labeled_s)
             target_s = pseudo_labels(q_hat_s)
         # 2d. unlabeled losses on the strong view (Eq. 2)
-        critic_u, actor_u, logp_s = unlabeled_losses(net, net.encode(strong.states), lam, target_s, alpha, gen)
-        logps.append(logp_s.flatten())
+        critic_u, actor_u, _ = unlabeled_losses(net, net.encode(strong.states), lam, target_s, alpha, gen)
 
     # 3. joint losses and the updates
     w_u = cfg.ssl.unlabeled_weight
