@@ -1,16 +1,17 @@
 """PyBullet bin-picking generator: the cell, the camera, suction physics, policies, ground truth, collection.
 
-``CollectConfig`` and ``collect`` are imported lazily so that ``import sslbench.sim`` stays light.
+Collection lives in :mod:`sslbench.sim.collect` (``CollectConfig``, ``collect``, ``run_episode``);
+``sslbench.sim.CollectConfig`` is imported lazily so that ``import sslbench.sim`` stays light.
 """
 
 from __future__ import annotations
 
-__all__ = ["CollectConfig", "collect"]
+import importlib
+
+__all__ = ["CollectConfig"]
 
 
 def __getattr__(name: str):
-    if name in __all__:
-        from sslbench.sim import collect as _collect
-
-        return getattr(_collect, name)
+    if name == "CollectConfig":
+        return importlib.import_module("sslbench.sim.collect").CollectConfig
     raise AttributeError(f"module 'sslbench.sim' has no attribute {name!r}")
