@@ -17,8 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from sslbench.errors import UserError
 from sslbench.geometry import normal_to_euler
@@ -86,7 +86,9 @@ def smoothed_normals(normals: np.ndarray, radius_px: float) -> np.ndarray:
     """Mean normal over a square window of about the cup's size, not renormalised (its length
     ``|mean n|`` is 1 on a plane and smaller on curved or broken surfaces)."""
     size = max(1, int(round(2 * radius_px + 1)))
-    return np.stack([ndimage.uniform_filter(normals[..., i], size=size, mode="nearest") for i in range(3)], axis=-1)
+    # a box filter with replicated borders: same as ndimage.uniform_filter(mode="nearest")
+    n = np.ascontiguousarray(normals, dtype=np.float32)
+    return cv2.blur(n, (size, size), borderType=cv2.BORDER_REPLICATE)
 
 
 def suction_quality(obs: Observation, cup_radius: float = 0.010, edge_step: float = 0.006) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +108,9 @@ def suction_quality(obs: Observation, cup_radius: float = 0.010, edge_step: floa
     step[:, :-1] |= np.abs(np.diff(h, axis=1)) > edge_step
     step[1:, :] |= np.abs(np.diff(h, axis=0)) > edge_step
     step[:-1, :] |= np.abs(np.diff(h, axis=0)) > edge_step
-    clearance = ndimage.distance_transform_edt(~step) if step.any() else np.full(h.shape, np.inf)
+    # exact Euclidean distance to the nearest step pixel (as ndimage.distance_transform_edt(~step))
+    clearance = (cv2.distanceTransform((~step).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+                 if step.any() else np.full(h.shape, np.inf))
     edge = np.clip((clearance - 1.0) / max(r_px, 1.0), 0.0, 1.0)
     q = object_mask(h) * np.clip(length, 0, 1) ** 8 * np.clip(unit[..., 2], 0, 1) ** 2 * edge
     return q.astype(np.float32), normal_to_euler(unit).astype(np.float32)
