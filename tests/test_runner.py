@@ -172,12 +172,13 @@ def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, d
             "blocks": [{"name": "on", "axes": {"variant": ["on"], "train_size": [12, 24]}},
                        {"name": "flex", "axes": {"variant": ["flexmatch"], "tau_lb": [0.5], "topk": ["full"]}}]}
     recipe = ci_recipe(tmp_path, dataset, train={"epochs": 2}, grid=grid)
-    args = ["ablate", "--grid", str(recipe), "--workers", "2", "--threads-per-run", "1"]
+    args = ["ablate", "--grid", str(recipe), "--threads-per-run", "1"]
     reference = tmp_path / "reference"
     assert execute(plan_for(recipe, reference), EngineOptions(workers=2, threads=1), reference).ok
 
     runs = tmp_path / "runs"
-    proc = _cli(*args, "--runs-dir", str(runs))
+    # one worker while killing: a loaded machine cannot let all three runs finish before the kill lands
+    proc = _cli(*args, "--workers", "1", "--runs-dir", str(runs))
     deadline = time.monotonic() + 300
     while not list(runs.glob("*/DONE")) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -195,7 +196,7 @@ def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, d
         else:
             pytest.fail(f"{lock} still held after the ablate process was killed")
 
-    proc = _cli(*args, "--runs-dir", str(runs))
+    proc = _cli(*args, "--workers", "2", "--runs-dir", str(runs))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     assert results(runs) == results(reference) and len(results(runs)) == 3
