@@ -9,7 +9,8 @@ and the quality score it assigned).
 ``policy(color uint8 (H,W,3), height float32 (H,W), normals float32 (H,W,3)) -> (q (H,W), euler (H,W,3))``
 (numpy; ``q`` the success probability per pixel, ``euler`` the action per pixel, conventions of
 :mod:`sslbench.geometry`). The simulator executes ``argmax q`` with ``euler`` there, and with probability
-``epsilon`` a random object pixel instead (with the model's action at that pixel).
+``epsilon`` a random object pixel instead (with the model's action at that pixel). The heuristic's
+exploration also samples the whole bin floor (``HeuristicPolicy(explore_anywhere=...)``).
 """
 
 from __future__ import annotations
@@ -118,17 +119,31 @@ def suction_quality(obs: Observation, cup_radius: float = 0.010, edge_step: floa
 
 class HeuristicPolicy:
     """Samples a pixel from the top of the analytic quality map (probability ~ q^sharpness over the
-    ``top_k`` best pixels); with probability ``epsilon`` a random object pixel instead. The action is the
-    head-on approach to the smoothed surface normal."""
+    ``top_k`` best pixels). With probability ``epsilon`` it explores instead: a uniformly random pixel
+    inside the bin (the floor included) with probability ``explore_anywhere``, else a random object pixel.
+    Exploring the floor gives the dataset labeled failures on the background (no object to seal on), the
+    failures a real cell logs, so a model trained on the sparse labels sees background pixels too. The
+    action is the head-on approach to the smoothed surface normal (straight down on the floor).
 
-    def __init__(self, epsilon: float = 0.25, top_k: int = 200, sharpness: float = 4.0, cup_radius: float = 0.010):
+    The defaults (epsilon 0.15, explore_anywhere 0.3) give a success rate of 0.59 on online scenes of
+    10-12 objects at 64x64 (352 of 600 attempts, seeds 0 and 1; the paper: ~0.64); exploiting alone
+    succeeds ~0.68, object exploration ~0.25, floor exploration 0 (epsilon 0.25 gave 0.54-0.62).
+    """
+
+    def __init__(self, epsilon: float = 0.15, top_k: int = 200, sharpness: float = 4.0, cup_radius: float = 0.010,
+                 explore_anywhere: float = 0.3):
+        if not 0.0 <= explore_anywhere <= 1.0:
+            raise UserError(f"explore_anywhere must be in [0, 1], got {explore_anywhere}")
         self.epsilon, self.top_k, self.sharpness, self.cup_radius = epsilon, top_k, sharpness, cup_radius
+        self.explore_anywhere = explore_anywhere
 
     def __call__(self, obs: Observation, rng: np.random.Generator) -> Choice:
         q, euler = suction_quality(obs, self.cup_radius)
         explore = rng.random() < self.epsilon
         if explore or q.max() <= 0:
-            pixel = random_pixel(object_mask(obs.height), rng)
+            anywhere = explore and rng.random() < self.explore_anywhere
+            mask = inner_mask(obs.height.shape) if anywhere else object_mask(obs.height)
+            pixel = random_pixel(mask, rng)
             return Choice(pixel, euler[pixel].astype(np.float64), float(q[pixel]), True)
         return Choice(*sample_top(q, euler, self.top_k, self.sharpness, rng), False)
 
