@@ -136,3 +136,81 @@ def test_labeled_view_none_uses_the_original_state():
 def test_one_hot_pixels():
     m = one_hot_pixels(torch.tensor([[0, 1], [3, 3]]), (4, 4), torch.tensor([True, False]))
     assert m.sum() == 1 and bool(m[0, 0, 1]) and not bool(m[1].any())
+
+
+def _constant_critic(net, logit):
+    """Make the critic output ``logit`` at every pixel and action (last layer: zero weights, bias)."""
+    with torch.no_grad():
+        net.critic_head[-1].weight.zero_()
+        net.critic_head[-1].bias.fill_(logit)
+
+
+def test_saturated_critic_keeps_the_step_finite(monkeypatch):
+    """A critic saturated to exactly Q = 1.0 (logit 30) at every pixel, the pixels of weight 0 included,
+    must not turn the gradients into NaN (the BCE is computed from logits)."""
+    cfg, learner = make("fixmatch", tau=0.5)
+    _constant_critic(learner.net, 30.0)
+    b = batch()
+    b.rewards[:] = torch.tensor([0.0, 1.0, 0.0, 1.0])
+    with no_host_sync(monkeypatch):
+        stats = train_step(learner, b, torch.Generator().manual_seed(0))
+    for name, p in learner.net.named_parameters():
+        assert p.grad is None or bool(torch.isfinite(p.grad).all()), name
+        assert bool(torch.isfinite(p).all()), name
+    assert not bool(stats["nonfinite"])
+    # BCE(sigmoid(30), 0) = 30 (not the probability form's clamp at 100), BCE(sigmoid(30), 1) ~ 0
+    assert float(stats["critic_loss"]) == pytest.approx(15.0, rel=1e-4)
+
+
+def test_weak_to_original_matching_does_not_fade_at_the_coverage_edge(monkeypatch):
+    """A constant Q map of the weak view is the same constant at every candidate pixel of the original
+    frame (bilinear matching normalized by its support; partly covered pixels are not candidates)."""
+    cfg, learner = make("fixmatch", tau=0.5, pseudo_label_net="train")
+    cfg = cfg.model_copy(update={"augment": cfg.augment.model_copy(update={"weak_rotation_deg": 30.0})})
+    learner.cfg = cfg
+    _constant_critic(learner.net, float(torch.logit(torch.tensor(0.9))))
+    seen = {}
+    real = learner.labeler.select
+
+    def select(q, valid, index):
+        seen["q"], seen["valid"] = q.clone(), valid.clone()
+        return real(q, valid, index)
+
+    monkeypatch.setattr(learner.labeler, "select", select)
+    train_step(learner, batch(b=8), torch.Generator().manual_seed(3))
+    q, valid = seen["q"], seen["valid"]
+    assert int(valid.sum()) > 0.5 * valid.numel()
+    assert torch.allclose(q[valid], torch.full_like(q[valid], 0.9), atol=1e-5)
+    # the rotated weak view leaves some original pixels (partly) uncovered: those are not candidates
+    assert int((~valid).sum()) > 8
+
+
+def test_auto_alpha_ignores_samples_whose_labeled_pixel_left_the_view(monkeypatch):
+    """With alpha='auto' the temperature loss is weighted like the labeled losses."""
+    from sslbench.train import losses as losses_mod
+
+    cfg = TrainConfig(data="unused", network=NET, optim={"alpha": "auto"},
+                      augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0})
+    torch.manual_seed(0)
+    learner = Learner.create(cfg, ConvSAC(cfg.network), (16, 16), num_samples=8)
+    seen = {}
+    real = losses_mod.alpha_loss
+
+    def alpha_loss(log_alpha, logp, target, weight=None):
+        seen["weight"] = weight
+        return real(log_alpha, logp, target, weight)
+
+    monkeypatch.setattr(losses_mod, "alpha_loss", alpha_loss)
+    from sslbench import augment
+
+    real_weak = augment.weak
+
+    def weak(*args, **kwargs):  # sample 0's labeled pixel left the weak view
+        view = real_weak(*args, **kwargs)
+        view.inside[0] = False
+        return view
+
+    monkeypatch.setattr(augment, "weak", weak)
+    train_step(learner, batch(), torch.Generator().manual_seed(0))
+    assert torch.equal(seen["weight"], torch.tensor([0.0, 1.0, 1.0, 1.0]))
+    assert learner.log_alpha.grad is not None and bool(torch.isfinite(learner.log_alpha.grad))

@@ -3,7 +3,8 @@
 Pixel encoder (U-Net) -> per-pixel embedding ``emb`` (B, E, H, W).
 Actor: 1x1 convolutions -> per-pixel Gaussian (mean, log-std) over 3 pre-squash Euler angles; a tanh
 squashes a sample into ``[euler_low, euler_high]``; ``log pi`` carries the tanh change-of-variables term.
-Critic: the action map (scaled to [-1, 1]) concatenated with the embedding, 1x1 convolutions, sigmoid.
+Critic: the action map (scaled to [-1, 1]) concatenated with the embedding, 1x1 convolutions -> a logit
+(``critic_logits``, what the BCE losses take), sigmoid -> Q (``critic``).
 Episodes are one grasp long: no target network, no bootstrapping.
 
 Layout: a 1x1 convolution is a matrix product over pixels, so the heads (and the encoder's last 1x1
@@ -166,14 +167,21 @@ class ConvSAC(nn.Module):
         logp = (gauss_logp - log_det).sum(dim=1)
         return self.squash(u), logp
 
-    def critic(self, emb: Tensor, a: Tensor) -> Tensor:
-        """Q map in (0, 1), (B, H, W), of action map ``a`` (B, 3, H, W)."""
+    def critic_logits(self, emb: Tensor, a: Tensor) -> Tensor:
+        """The critic's logit map (B, H, W) of action map ``a`` (B, 3, H, W): ``critic = sigmoid(critic_logits)``.
+
+        The critic losses take these logits (BCE with logits stays finite, with finite gradients, where the
+        sigmoid saturates to exactly 0 or 1 in float32)."""
         b, e, h, w = emb.shape
         a_n = (a - self.action_mid) / self.action_half
         layer = self.critic_head[0]
         weight = layer.weight.flatten(1)  # (hidden, E + 3): the embedding's columns, then the action's
         first = torch.addmm(layer.bias[:, None], weight[:, :e], to_columns(emb)).addmm_(weight[:, e:], to_columns(a_n))
-        return torch.sigmoid(run_head(self.critic_head, first)).view(b, h, w)
+        return run_head(self.critic_head, first).view(b, h, w)
+
+    def critic(self, emb: Tensor, a: Tensor) -> Tensor:
+        """Q map in [0, 1], (B, H, W), of action map ``a`` (B, 3, H, W): the sigmoid of :meth:`critic_logits`."""
+        return torch.sigmoid(self.critic_logits(emb, a))
 
     def forward(self, s: Tensor) -> tuple[Tensor, Tensor]:
         """Deterministic policy output: ``(Q(s, pi(s)) (B, H, W), pi(s) (B, 3, H, W))``."""

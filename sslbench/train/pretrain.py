@@ -3,7 +3,7 @@
 On offline-scene data with approximate ground truth per pixel (``gt_q`` (H, W), ``gt_action`` (H, W, 3) =
 the Euler angles that meet the surface along its negative normal):
 
-    L_critic = mean_pixels BCE(Q(s, A_gt), Q_gt)          (encoder + critic head)
+    L_critic = mean_pixels BCE(Q(s, A_gt), Q_gt)          (encoder + critic head; from the critic's logits)
     L_actor  = mean_pixels || pi(s) - clip(A_gt) ||^2      (actor head; embedding detached)
 
 ``pi(s)`` is the deterministic (mean) action; ``A_gt`` is clipped into the network's Euler bounds. No
@@ -62,11 +62,12 @@ def load_dense(cfg: PretrainConfig) -> tuple[torch.Tensor, torch.Tensor, torch.T
     return torch.stack(states), torch.stack(gq), torch.stack(ga)
 
 
-def dense_critic_loss(q: torch.Tensor, gt_q: torch.Tensor) -> torch.Tensor:
-    """Pixel-wise BCE between Q(s, A_gt) and the ground-truth Q map, mean over pixels and batch."""
-    from sslbench.train.losses import bce
+def dense_critic_loss(logit: torch.Tensor, gt_q: torch.Tensor) -> torch.Tensor:
+    """Pixel-wise BCE between Q(s, A_gt) and the ground-truth Q map, mean over pixels and batch; ``logit`` is
+    the critic's logit map (Q = sigmoid(logit)), so a saturated pixel keeps a finite gradient."""
+    from sslbench.train.losses import bce_with_logits
 
-    return bce(q, gt_q.clamp(0.0, 1.0)).mean()
+    return bce_with_logits(logit, gt_q.clamp(0.0, 1.0)).mean()
 
 
 def dense_actor_loss(action: torch.Tensor, gt_action: torch.Tensor) -> torch.Tensor:
@@ -113,7 +114,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
             for i in range(steps):
                 idx = perm[i * bsz:(i + 1) * bsz]
                 emb = net.encode(states[idx])
-                critic_loss = dense_critic_loss(net.critic(emb, gt_action[idx]), gt_q[idx])
+                critic_loss = dense_critic_loss(net.critic_logits(emb, gt_action[idx]), gt_q[idx])
                 actor_loss = dense_actor_loss(net.deterministic(emb.detach()), gt_action[idx])
                 critic_opt.zero_grad(set_to_none=True)
                 actor_opt.zero_grad(set_to_none=True)

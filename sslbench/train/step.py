@@ -17,8 +17,14 @@ Choices (where the paper leaves room):
   actor, from a single critic forward (``unlabeled_losses``): the critic loss sees A as a constant (it
   updates only the encoder and critic head), the actor loss moves A through the critic without updating
   it. The pseudo-labels score the weak view's deterministic action (the network's best guess).
+- The critic losses take the critic's logits (``ConvSAC.critic_logits``; BCE with logits, finite where the
+  sigmoid saturates); the actor losses take Q = sigmoid(logits) of the same forward.
+- Weak -> original matching of Q is bilinear; a map of ones is warped with it and Q is divided by that
+  support, and only pixels with support >= ``FULL_SUPPORT`` (all four bilinear taps inside the weak view)
+  are candidates, so Q does not fade towards the zero padding at the edge of the weak view's coverage.
 - A labeled pixel that leaves the weak view drops out of the labeled losses (weight 0 for that sample).
-- With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi.
+- With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi, with the labeled losses'
+  sample weights (a sample whose labeled pixel left the weak view does not count).
 
 No host-device syncs: every statistic is returned as a detached tensor.
 """
@@ -35,6 +41,9 @@ from torch import Tensor
 from sslbench.model.convsac import ConvSAC, at_pixels
 from sslbench.train import losses
 from sslbench.train.config import TrainConfig
+
+#: weak -> original matching keeps a pixel when this much of its bilinear weight lies inside the weak view
+FULL_SUPPORT = 0.999
 
 
 @dataclass
@@ -78,7 +87,9 @@ class Learner:
         if cfg.ssl.variant != "on":
             from sslbench.ssl import PseudoLabeler
 
-            labeler = PseudoLabeler(cfg.ssl, image_shape, num_samples, device)
+            labeler = PseudoLabeler(cfg.ssl, image_shape, num_samples, device,
+                                    flexmatch_warmup=cfg.ssl.flexmatch_warmup,
+                                    soft_normalization=cfg.ssl.soft_normalization)
         target = o.target_entropy if o.target_entropy is not None else -3.0
         return cls(cfg, net, ema, critic_opt, actor_opt, log_alpha, alpha_opt, labeler, target)
 
@@ -132,8 +143,8 @@ def labeled_losses(net: ConvSAC, emb: Tensor, pixels: Tensor, actions: Tensor, r
                    weight: Tensor, alpha: Tensor, gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
     """Eq. 1 at the labeled pixel. Returns (critic loss, actor loss, log pi of the actor's sample)."""
     emb_px = at_pixels(emb, pixels)  # (B, E, 1, 1)
-    q = net.critic(emb_px, actions[:, :, None, None]).flatten()
-    critic = losses.labeled_critic_loss(q, rewards, weight)
+    logit = net.critic_logits(emb_px, actions[:, :, None, None]).flatten()
+    critic = losses.labeled_critic_loss(logit, rewards, weight)
     emb_px_d = emb_px.detach()  # the actor loss trains the actor head only
     a, logp = net.sample(emb_px_d, gen)
     q_a = net.critic(emb_px_d, a).flatten()
@@ -147,15 +158,15 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
 
     ``Q(s_hat, pi(s_hat))`` is evaluated once, at a reparameterized sample ``A ~ pi(.|s_hat)`` of the actor
     (which sees the embedding detached); the same map is the critic loss's prediction and the actor loss's
-    Q term. The caller backpropagates the critic loss into the critic parameters only (encoder + critic
+    Q term (the critic loss takes its logits, the actor loss Q = sigmoid(logits)). The caller backpropagates the critic loss into the critic parameters only (encoder + critic
     head: the action then acts as a constant) and the actor loss into the actor parameters only (the
     critic head passes the gradient to the action without being updated). Returns (critic loss, actor
     loss, log pi (B, H, W)).
     """
     a_s, logp_s = net.sample(emb_s.detach(), gen)
-    q_s = net.critic(emb_s, a_s)
-    critic = losses.unlabeled_critic_loss(lam, target, q_s)
-    actor = losses.unlabeled_actor_loss(lam, logp_s, q_s, alpha)
+    logit_s = net.critic_logits(emb_s, a_s)
+    critic = losses.unlabeled_critic_loss(lam, target, logit_s)
+    actor = losses.unlabeled_actor_loss(lam, logp_s, torch.sigmoid(logit_s), alpha)
     return critic, actor, logp_s
 
 
@@ -194,9 +205,12 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
             else:
                 pl_net = net if cfg.ssl.pseudo_label_net == "train" else learner.ema
                 q_w = pl_net(weak.states)[0]
-            # 2b. weak -> original frame; select (curriculum update + threshold)
-            q_o, valid_o = augment.warp_map(q_w[:, None], weak.tf, None, "bilinear")
-            q_o = q_o[:, 0].clamp(0.0, 1.0)
+            # 2b. weak -> original frame (Q normalized by the bilinear support inside the weak view, only
+            # fully supported pixels kept); select (curriculum update + threshold)
+            maps_o, valid_o = augment.warp_map(torch.stack([q_w, torch.ones_like(q_w)], 1), weak.tf, None, "bilinear")
+            support = maps_o[:, 1]
+            valid_o = valid_o & (support >= FULL_SUPPORT)
+            q_o = (maps_o[:, 0] / support.clamp_min(FULL_SUPPORT)).clamp(0.0, 1.0) * valid_o
             candidates = valid_o & ~one_hot_pixels(batch.pixels, shape)
             mask_o = learner.labeler.select(q_o, candidates, batch.index)
             fraction = (mask_o & candidates).sum() / candidates.sum().clamp_min(1)
@@ -224,7 +238,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     learner.actor_opt.step()
     if learner.alpha_opt is not None:
         learner.alpha_opt.zero_grad(set_to_none=True)
-        losses.alpha_loss(learner.log_alpha, logp_l, learner.target_entropy).backward()
+        losses.alpha_loss(learner.log_alpha, logp_l, learner.target_entropy, lab_weight).backward()
         learner.alpha_opt.step()
     update_ema(learner.ema, net, cfg.optim.ema_momentum)
 
