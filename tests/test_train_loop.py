@@ -91,9 +91,27 @@ def test_killed_run_resumes_to_the_same_numbers(data, tmp_path, monkeypatch):
     assert metrics(tmp_path / "resumed") == metrics(tmp_path / "full")
     for key in ("eval_mse", "eval_mse_attempts", "eval_mse_negatives", "eval_bce", "pseudo_label_fraction_last"):
         assert resumed[key] == full[key]
+    assert resumed["resumed_with_changes"] == full["resumed_with_changes"] == []  # same device and threads
     # a finished run is not trained again; a longer --epochs continues it
     assert train(c, tmp_path / "resumed", progress=False)["epochs"] == 3
     assert train(c.model_copy(update={"epochs": 4}), tmp_path / "resumed", progress=False)["epochs"] == 4
+
+
+def test_resume_on_other_threads_is_recorded(data, tmp_path):
+    """device / threads may change on resume, but that can change the numbers: result.json says so."""
+    run = tmp_path / "r"
+    before = torch.get_num_threads()
+    try:
+        first = train(cfg(data, epochs=1), run, progress=False)
+        assert first["resumed_with_changes"] == []
+        second = train(cfg(data, epochs=2, threads=1), run, progress=False)
+        change = {"epoch": 1, "key": "threads", "from": None, "to": 1}
+        assert second["epochs"] == 2 and second["resumed_with_changes"] == [change]
+        assert json.loads((run / "result.json").read_text())["resumed_with_changes"] == [change]
+        # kept by the checkpoint; a further resume on the same settings adds nothing
+        assert train(cfg(data, epochs=3, threads=1), run, progress=False)["resumed_with_changes"] == [change]
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_other_config_in_same_run_dir_is_a_user_error(data, tmp_path):

@@ -6,7 +6,15 @@ Run directory (docs/architecture.md): ``config.json`` (resolved), ``metrics.json
 Randomness: epoch ``e`` draws its shuffle from a CPU generator seeded with ``(seed, e, 0)`` and its
 augmentation and actor samples from a generator on the training device seeded with ``(seed, e, 1)``.
 With the networks, optimizers, temperature and PseudoLabeler state restored from the checkpoint, a
-resumed run therefore computes exactly the numbers of an uninterrupted one.
+resumed run therefore computes exactly the numbers of an uninterrupted one, on the same device and
+thread count.
+
+Resuming accepts a changed ``epochs`` (continue a run) and, in ``RESUMABLE_CHANGES``, a changed
+``device`` or ``threads`` (moving a run to a GPU is legitimate), but those two can change the numbers:
+another device, or another CPU thread count, reduces floating-point sums in another order (and a CUDA
+generator draws other random numbers than a CPU one). Such a resume is therefore recorded: the
+checkpoint and ``result.json`` carry ``resumed_with_changes``, a list of ``{"epoch": e, "key": k,
+"from": old, "to": new}`` (``e`` = the epochs done before the resume), empty for a run that never changed.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ CHECKPOINT = "checkpoint.pt"
 METRIC_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseudo_label_fraction")
 # config keys that may change when a run directory is resumed
 RESUMABLE_CHANGES = ("epochs", "device", "threads")
+# of those, the ones that can change the numbers: recorded in ``resumed_with_changes`` (module docstring)
+NUMERIC_CHANGES = ("device", "threads")
 
 
 def epoch_seed(seed: int, epoch: int, stream: int) -> int:
@@ -69,6 +79,13 @@ def _check_same_run(out: Path, resolved: dict) -> None:
     for key in sorted(set(old) | set(resolved)):
         if key not in RESUMABLE_CHANGES and old.get(key) != resolved.get(key):
             raise UserError(f"{out} holds a run with a different {key!r}; use a new --out directory to start another run")
+
+
+def _numeric_changes(ckpt: dict, resolved: dict, epoch: int) -> list[dict]:
+    """The ``NUMERIC_CHANGES`` keys whose value differs from the config the checkpoint was written under."""
+    old = ckpt.get("config") or {}
+    return [{"epoch": int(epoch), "key": k, "from": old.get(k), "to": resolved.get(k)}
+            for k in NUMERIC_CHANGES if k in old and old.get(k) != resolved.get(k)]
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
@@ -117,13 +134,17 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     image_shape = tuple(int(v) for v in train_split.states.shape[-2:])
     learner = Learner.create(cfg, net, image_shape, n)
 
-    state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0}
+    state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0, "resumed_with_changes": []}
     ckpt_path = out / CHECKPOINT
     if ckpt_path.exists():
         ckpt = read_checkpoint(ckpt_path, device)
         learner.load_state_dict(ckpt)
-        state = {k: ckpt[k] for k in state}
+        state = {k: ckpt.get(k, default) for k, default in state.items()}
         state["history"] = list(state["history"])
+        # a device or thread count other than the checkpoint's (its own config, so a resume that was killed
+        # before its first checkpoint cannot hide a change): the numbers may differ from here on
+        state["resumed_with_changes"] = [*state["resumed_with_changes"],
+                                         *_numeric_changes(ckpt, resolved, state["epoch"])]
     from sslbench.train.evaluate import constant_predictor_mse
 
     baseline, best_constant = constant_predictor_mse(train_split.rewards, eval_split)
@@ -140,6 +161,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             "pseudo_label_fraction_last": fr[-1] if ssl and fr else None,
             "train_size": n, "wall_time_s": state["wall_time_s"], "device": str(device),
             "constant_predictor_mse": baseline, "best_constant_mse": best_constant, "variant": cfg.ssl.variant,
+            "resumed_with_changes": list(state["resumed_with_changes"]),
         }
 
     write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
