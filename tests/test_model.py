@@ -120,3 +120,12 @@ def test_load_policy_errors(tmp_path):
         torch.save(model_payload(tiny()), tmp_path / "ok.pt")
         load_policy(tmp_path / "ok.pt")(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 5), np.float32),
                                          np.zeros((4, 4, 3), np.float32))
+
+
+def test_critic_is_the_sigmoid_of_critic_logits():
+    net = tiny()
+    emb = net.encode(torch.rand(2, 7, 9, 7))
+    a = net.deterministic(emb)
+    z = net.critic_logits(emb, a)
+    assert z.shape == (2, 9, 7)
+    assert torch.equal(net.critic(emb, a), torch.sigmoid(z))

@@ -118,3 +118,14 @@ def test_saturated_pixels_give_finite_losses_and_gradients(weight, target):
     ll = losses.labeled_critic_loss(zl, torch.full((4,), target), torch.tensor([weight, weight, 1.0, 1.0]))
     (gl,) = torch.autograd.grad(ll, zl)
     assert torch.isfinite(ll) and torch.isfinite(gl).all()
+
+
+def test_dense_pretraining_critic_loss_is_finite_at_saturated_pixels():
+    from sslbench.train.pretrain import dense_critic_loss
+
+    z = torch.tensor([[[20.0, -20.0], [30.0, 0.5]]], requires_grad=True)
+    gt = torch.tensor([[[0.0, 1.0], [0.25, 0.5]]])
+    loss = dense_critic_loss(z, gt)
+    (g,) = torch.autograd.grad(loss, z)
+    assert torch.isfinite(loss) and torch.isfinite(g).all()
+    assert torch.allclose(g, (torch.sigmoid(z.detach()) - gt) / 4, atol=1e-7)
