@@ -20,8 +20,8 @@ Choices (where the paper leaves room):
 - The critic losses take the critic's logits (``ConvSAC.critic_logits``; BCE with logits, finite where the
   sigmoid saturates); the actor losses take Q = sigmoid(logits) of the same forward.
 - Weak -> original matching of Q is bilinear; a map of ones is warped with it and Q is divided by that
-  support, and only pixels with support >= ``FULL_SUPPORT`` (all four bilinear taps inside the weak view)
-  are candidates, so Q does not fade towards the zero padding at the edge of the weak view's coverage.
+  support, and only pixels with support >= ``FULL_SUPPORT`` (under 0.1% of the bilinear weight on the
+  padding outside the weak view) are candidates, so Q does not fade towards the zero padding at the edge of the weak view's coverage.
 - A labeled pixel that leaves the weak view drops out of the labeled losses (weight 0 for that sample).
 - With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi, with the labeled losses'
   sample weights (a sample whose labeled pixel left the weak view does not count).
@@ -158,8 +158,9 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
 
     ``Q(s_hat, pi(s_hat))`` is evaluated once, at a reparameterized sample ``A ~ pi(.|s_hat)`` of the actor
     (which sees the embedding detached); the same map is the critic loss's prediction and the actor loss's
-    Q term (the critic loss takes its logits, the actor loss Q = sigmoid(logits)). The caller backpropagates the critic loss into the critic parameters only (encoder + critic
-    head: the action then acts as a constant) and the actor loss into the actor parameters only (the
+    Q term (the critic loss takes its logits, the actor loss Q = sigmoid(logits)). The caller
+    backpropagates the critic loss into the critic parameters only (encoder + critic head: the action
+    then acts as a constant) and the actor loss into the actor parameters only (the
     critic head passes the gradient to the action without being updated). Returns (critic loss, actor
     loss, log pi (B, H, W)).
     """
