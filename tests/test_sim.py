@@ -200,3 +200,29 @@ def test_killed_collection_keeps_finished_episodes_and_resumes_to_the_same_data(
     _, a = _rows(tmp_path / "k")
     _, b = _rows(tmp_path / "f")
     assert [(x.pixel, x.reward) for x in a] == [(y.pixel, y.reward) for y in b]
+
+
+def test_heuristic_exploration_reaches_the_floor():
+    """Explored grasps are random in-bin pixels (floor included) with probability explore_anywhere,
+    else random object pixels; the heuristic's own picks stay on objects."""
+    from sslbench.ingest.heightmap import normals_from_height
+    from sslbench.sim.policies import HeuristicPolicy, Observation, inner_mask, object_mask
+
+    h = np.zeros((32, 32), np.float32)
+    h[10:20, 10:20] = 0.03
+    ps = 0.2048 / 32
+    obs = Observation(np.zeros((32, 32, 3), np.uint8), h, normals_from_height(h, ps).astype(np.float32), ps)
+    objects, inner = object_mask(h), inner_mask(h.shape)
+
+    def picks(**kw):
+        rng = np.random.default_rng(0)
+        return [HeuristicPolicy(**kw)(obs, rng) for _ in range(200)]
+
+    assert all(objects[c.pixel] for c in picks(epsilon=1.0, explore_anywhere=0.0))
+    anywhere = picks(epsilon=1.0, explore_anywhere=1.0)
+    assert all(c.explored and inner[c.pixel] for c in anywhere)
+    floor = sum(not objects[c.pixel] for c in anywhere)
+    assert 100 < floor < 200  # the square covers 100 of the 576 inner pixels
+    assert all(objects[c.pixel] and not c.explored for c in picks(epsilon=0.0))
+    with pytest.raises(UserError):
+        HeuristicPolicy(explore_anywhere=1.5)
