@@ -44,16 +44,9 @@ LOSS_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseu
 
 
 def _check_same_run(out: Path, resolved: dict) -> None:
-    path = out / "config.json"
-    if not path.exists():
-        return
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        raise UserError(f"{path} is unreadable; use a new run directory") from None
-    for key in sorted(set(old) | set(resolved)):
-        if key not in RESUMABLE_CHANGES and old.get(key) != resolved.get(key):
-            raise UserError(f"{out} holds an online run with a different {key!r}; use a new run directory")
+    from sslbench.rundir import check_same_run
+
+    check_same_run(out, resolved, RESUMABLE_CHANGES, run="an online run", fresh="a new run directory")
 
 
 def resolve(cfg: OnlineConfig) -> tuple[OnlineConfig, dict]:

@@ -69,16 +69,10 @@ def _save_bytes(obj: Any) -> bytes:
 
 
 def _check_same_run(out: Path, resolved: dict) -> None:
-    path = out / "config.json"
-    if not path.exists():
-        return
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        raise UserError(f"{path} is unreadable; use a new --out directory") from None
-    for key in sorted(set(old) | set(resolved)):
-        if key not in RESUMABLE_CHANGES and old.get(key) != resolved.get(key):
-            raise UserError(f"{out} holds a run with a different {key!r}; use a new --out directory to start another run")
+    from sslbench.rundir import check_same_run
+
+    check_same_run(out, resolved, RESUMABLE_CHANGES, run="a run", fresh="a new --out directory",
+                   fresh_differ="a new --out directory to start another run")
 
 
 def _numeric_changes(ckpt: dict, resolved: dict, epoch: int) -> list[dict]:

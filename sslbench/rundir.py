@@ -1,0 +1,28 @@
+"""Run-directory checks shared by the offline training loop and the online loop."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Collection
+
+from sslbench.errors import UserError
+
+
+def check_same_run(out: Path, resolved: dict, resumable: Collection[str], *, run: str, fresh: str,
+                   fresh_differ: str | None = None) -> None:
+    """Refuse ``out`` when its ``config.json`` is unreadable or differs from ``resolved`` outside ``resumable``.
+
+    ``run`` names what the directory holds ("a run"), ``fresh`` what to use instead ("a new --out
+    directory"); ``fresh_differ`` (default ``fresh``) is that advice when a key differs.
+    """
+    path = out / "config.json"
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise UserError(f"{path} is unreadable; use {fresh}") from None
+    for key in sorted(set(old) | set(resolved)):
+        if key not in resumable and old.get(key) != resolved.get(key):
+            raise UserError(f"{out} holds {run} with a different {key!r}; use {fresh_differ or fresh}")
