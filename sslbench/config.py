@@ -7,6 +7,7 @@ that names the bad key and, for a misspelling, the nearest valid key.
 from __future__ import annotations
 
 import difflib
+from pathlib import Path
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -60,3 +61,21 @@ def validate(model: type[M], data: Any, where: str = "config") -> M:
         return model.model_validate(data)
     except ValidationError as exc:
         raise UserError(describe_error(model, exc, where)) from None
+
+
+def read_yaml_mapping(path: str | Path, what: str, expected: str) -> dict:
+    """The mapping in YAML file ``path``; a missing file, bad YAML (with its line) or a non-mapping is a
+    one-line :class:`UserError` that starts with ``what`` (e.g. "recipe"); ``expected`` describes the mapping."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{what} {str(path)!r} not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise UserError(f"{what} {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
+    if not isinstance(data, dict):
+        raise UserError(f"{what} {path}: expected {expected}")
+    return data

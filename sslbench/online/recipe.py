@@ -29,10 +29,9 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import Field
 
-from sslbench.config import StrictModel, validate
+from sslbench.config import StrictModel, read_yaml_mapping, validate
 from sslbench.errors import UserError
 from sslbench.online.config import OnlineConfig
 from sslbench.runner.recipe import Grid
@@ -59,16 +58,8 @@ def load_online_recipe(path: str | Path) -> OnlineRecipe:
     from sslbench.runner.recipe import Axes, Block
 
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"recipe {str(path)!r} not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise UserError(f"recipe {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
+    data = read_yaml_mapping(path, "recipe", "a mapping with pretrain, online and grid")
     where = f"recipe {path}"
-    if not isinstance(data, dict):
-        raise UserError(f"{where}: expected a mapping with pretrain, online and grid")
     grid = data.get("grid")
     if isinstance(grid, dict):  # entries of lists first, so a misspelt key there gets its nearest valid key
         for i, b in enumerate(grid.get("blocks") or []):

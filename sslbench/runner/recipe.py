@@ -31,10 +31,9 @@ import json
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from sslbench.config import StrictModel, validate
+from sslbench.config import StrictModel, read_yaml_mapping, validate
 from sslbench.errors import UserError
 from sslbench.train.config import TrainConfig
 
@@ -117,15 +116,7 @@ class Point(StrictModel):
 def load_recipe(path: str | Path) -> Recipe:
     """Read and validate a recipe file; every problem is a one-line :class:`UserError`."""
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"recipe {str(path)!r} not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise UserError(f"recipe {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None
-    if not isinstance(data, dict):
-        raise UserError(f"recipe {path}: expected a mapping with dataset, train and grid")
+    data = read_yaml_mapping(path, "recipe", "a mapping with dataset, train and grid")
     recipe = _validate_recipe(data, where=f"recipe {path}")
     if "data" in recipe.train:
         raise UserError(f"recipe {path}: train.data is set from dataset.path; remove it")
