@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import difflib
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
@@ -23,15 +23,25 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
+def _model_in(ann: Any) -> type[BaseModel] | None:
+    """The first model in an annotation, looking inside Optional[...], list[...], tuple[...] and the like."""
+    queue = [ann]
+    while queue:
+        a = queue.pop(0)
+        if isinstance(a, type) and issubclass(a, BaseModel):
+            return a
+        queue.extend(get_args(a))
+    return None
+
+
 def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
-    """The valid field names of the (nested) model that ``loc`` points into."""
+    """The valid field names of the (nested, list-indexed) model that ``loc`` points into."""
     current: Any = model
     for part in loc[:-1]:
+        if isinstance(part, int) and current is not None:
+            continue  # an item of a list/tuple of models: the same model
         if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            ann = current.model_fields[part].annotation
-            args = getattr(ann, "__args__", ()) or (ann,)
-            nxt = next((a for a in args if isinstance(a, type) and issubclass(a, BaseModel)), None)
-            current = nxt
+            current = _model_in(current.model_fields[part].annotation)
         else:
             current = None
         if current is None:

@@ -29,11 +29,11 @@ import hashlib
 import itertools
 import json
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
-from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
-from sslbench.config import StrictModel, read_yaml_mapping, validate
+from sslbench.config import StrictModel, _fields_at, read_yaml_mapping, validate
 from sslbench.errors import UserError
 from sslbench.train.config import TrainConfig
 
@@ -124,24 +124,6 @@ def load_recipe(path: str | Path) -> Recipe:
     return recipe
 
 
-def _model_at(model: Any, loc: tuple) -> Any:
-    """The model a (nested, list-indexed) location points into, or None."""
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        if not (isinstance(model, type) and issubclass(model, BaseModel)) or part not in model.model_fields:
-            return None
-        ann = model.model_fields[part].annotation
-        stack, model = [ann], None
-        while stack:  # find a model inside Optional[...] / list[...]
-            a = stack.pop()
-            if isinstance(a, type) and issubclass(a, BaseModel):
-                model = a
-                break
-            stack.extend(get_args(a))
-    return model
-
-
 def _validate_recipe(data: Any, where: str) -> Recipe:
     """Like :func:`sslbench.config.validate`, but also names the nearest key inside lists of blocks."""
     try:
@@ -150,8 +132,7 @@ def _validate_recipe(data: Any, where: str) -> Recipe:
         err = exc.errors()[0]
         loc = tuple(err.get("loc", ()))
         if err.get("type") == "extra_forbidden" and any(isinstance(p, int) for p in loc):
-            owner = _model_at(Recipe, loc[:-1])
-            near = difflib.get_close_matches(str(loc[-1]), list(owner.model_fields) if owner else [], n=1, cutoff=0.5)
+            near = difflib.get_close_matches(str(loc[-1]), _fields_at(Recipe, loc), n=1, cutoff=0.5)
             key = ".".join(map(str, loc))
             hint = f"; did you mean {'.'.join([*map(str, loc[:-1]), near[0]])!r}?" if near else ""
             raise UserError(f"{where}: unknown key {key!r}{hint}") from None
