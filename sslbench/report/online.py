@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 
 from sslbench.report.render import Cell, Table
-from sslbench.report.runs import CellKey, Run, sort_key
-from sslbench.report.tables import Labeller, sample_std, yn
+from sslbench.report.runs import CellKey, Run
+from sslbench.report.tables import Labeller, group_by_cell, sample_std, yn
 
 
 def _num(x) -> float | None:
@@ -27,12 +27,8 @@ def _table2_key(k: CellKey) -> CellKey:
 
 def aggregate_online(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
     """One row per online variant: SR and BCR in % (mean and sample std over seeds), attempts and bins."""
-    by_key: dict[CellKey, list[Run]] = {}
-    for r in runs:
-        by_key.setdefault(r.key, []).append(r)
     rows = []
-    for key in sorted(set(by_key) | set(expected), key=sort_key):
-        rs = sorted(by_key.get(key, []), key=lambda r: r.seed)
+    for key, rs in group_by_cell(runs, expected):
         sr = [100 * v for v in (_num(r.result.get("success_rate")) for r in rs) if v is not None]
         bcr = [100 * v for v in (_num(r.result.get("bin_completion_rate")) for r in rs) if v is not None]
         rows.append({

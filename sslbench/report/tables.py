@@ -19,14 +19,19 @@ def sample_std(values: list[float]) -> float | None:
     return float(np.std(values, ddof=1)) if len(values) >= 2 else None
 
 
-def aggregate(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
-    """One row per cell (found or expected): seed counts, status counts, eval MSE x 1e3 mean and std."""
+def group_by_cell(runs: list[Run], expected: dict[CellKey, int]) -> list[tuple[CellKey, list[Run]]]:
+    """Each cell key found or expected, in table order, with its runs sorted by seed."""
     by_key: dict[CellKey, list[Run]] = {}
     for r in runs:
         by_key.setdefault(r.key, []).append(r)
+    return [(key, sorted(by_key.get(key, []), key=lambda r: r.seed))
+            for key in sorted(set(by_key) | set(expected), key=sort_key)]
+
+
+def aggregate(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
+    """One row per cell (found or expected): seed counts, status counts, eval MSE x 1e3 mean and std."""
     rows = []
-    for key in sorted(set(by_key) | set(expected), key=sort_key):
-        rs = sorted(by_key.get(key, []), key=lambda r: r.seed)
+    for key, rs in group_by_cell(runs, expected):
         usable = [r for r in rs if r.status != "failed" and r.eval_mse is not None]
         vals = [r.eval_mse * 1e3 for r in usable]
         pl_first = [float(r.result["pseudo_label_fraction_first"]) for r in rs
