@@ -58,10 +58,11 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|")
 
 
-def md_cell(c: Cell) -> str:
-    s = _md_escape(c.text)
+def _with_plain_marks(c: Cell, s: str, bold: str) -> str:
+    """``s`` (the cell's text as the target writes it) in ``bold`` (a template) when the cell is bold, then the
+    cell's n note, † and ‡ counts as plain text (Markdown and rich)."""
     if c.bold and s:
-        s = f"**{s}**"
+        s = bold.format(s)
     if c.n_note:
         s += f" ({c.n_note})"
     if c.diverged:
@@ -69,6 +70,10 @@ def md_cell(c: Cell) -> str:
     if c.failed:
         s += f" ‡{c.failed}"
     return s
+
+
+def md_cell(c: Cell) -> str:
+    return _with_plain_marks(c, _md_escape(c.text), "**{}**")
 
 
 def to_markdown(t: Table, heading: bool = True) -> str:
@@ -121,6 +126,20 @@ def tex_cell(c: Cell) -> str:
     return s
 
 
+def _tex_head(t: Table) -> str:
+    return " & ".join(rf"\textbf{{{tex_escape(h)}}}" for h in t.header) + r" \\"
+
+
+def _tex_body(t: Table) -> list[str]:
+    """The rows, with a rule before each row that starts a section (``t.breaks``)."""
+    lines = []
+    for i, row in enumerate(t.rows):
+        if i in t.breaks and i > 0:
+            lines.append(r"\midrule")
+        lines.append(" & ".join(tex_cell(c) for c in row) + r" \\")
+    return lines
+
+
 def to_latex(t: Table) -> str:
     """A ``table`` environment with booktabs rules (needs booktabs; a long table needs longtable too)."""
     if t.long:
@@ -133,14 +152,12 @@ def to_latex(t: Table) -> str:
         rf"\label{{tab:{t.name}}}",
         rf"\begin{{tabular}}{{{t.align}}}",
         r"\toprule",
-        " & ".join(rf"\textbf{{{tex_escape(h)}}}" for h in t.header) + r" \\",
+        _tex_head(t),
         r"\midrule",
+        *_tex_body(t),
+        r"\bottomrule",
+        r"\end{tabular}",
     ]
-    for i, row in enumerate(t.rows):
-        if i in t.breaks and i > 0:
-            lines.append(r"\midrule")
-        lines.append(" & ".join(tex_cell(c) for c in row) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
     if t.notes:
         lines.append(r"\par\smallskip\footnotesize")
         lines += [tex_escape(n) + r"\par" for n in t.notes]
@@ -149,7 +166,7 @@ def to_latex(t: Table) -> str:
 
 
 def _to_longtable(t: Table) -> str:
-    head = " & ".join(rf"\textbf{{{tex_escape(h)}}}" for h in t.header) + r" \\"
+    head = _tex_head(t)
     lines = [
         r"{\small",
         rf"\begin{{longtable}}{{{t.align}}}",
@@ -157,12 +174,10 @@ def _to_longtable(t: Table) -> str:
         r"\toprule", head, r"\midrule", r"\endfirsthead",
         r"\toprule", head, r"\midrule", r"\endhead",
         r"\bottomrule", r"\endlastfoot",
+        *_tex_body(t),
+        r"\end{longtable}",
+        r"}",
     ]
-    for i, row in enumerate(t.rows):
-        if i in t.breaks and i > 0:
-            lines.append(r"\midrule")
-        lines.append(" & ".join(tex_cell(c) for c in row) + r" \\")
-    lines += [r"\end{longtable}", r"}"]
     return "\n".join(lines) + "\n"
 
 
@@ -195,17 +210,6 @@ def to_rich(t: Table):
     for h, a in zip(t.header, t.align):
         rt.add_column(h, justify=justify[a])
     for i, row in enumerate(t.rows):
-        parts = []
-        for c in row:
-            s = c.text
-            if c.bold and s:
-                s = f"[bold]{s}[/bold]"
-            if c.n_note:
-                s += f" ({c.n_note})"
-            if c.diverged:
-                s += f" †{c.diverged}"
-            if c.failed:
-                s += f" ‡{c.failed}"
-            parts.append(s)
+        parts = [_with_plain_marks(c, c.text, "[bold]{}[/bold]") for c in row]
         rt.add_row(*parts, end_section=(i + 1) in t.breaks)
     return rt
