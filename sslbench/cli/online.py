@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from sslbench.cli.ablate import _fmt_s
+
 ONLY_HELP = ("Run only matching runs: 'variant=flexmatch,soft=yes' (comma = and), 'variant=on|fixmatch' "
              "(any of), 'seed=0', 'a=1;b=2' (semicolon = or). Axes: variant tau tau_lb soft contextual topk seed.")
 #: rough seconds per grasp attempt at 32x32 on one core when no run is done yet: simulation, and per training step
@@ -15,11 +17,6 @@ ROUGH_S_SIM, ROUGH_S_STEP_ON, ROUGH_S_STEP_SSL = 0.2, 0.02, 0.06
 
 def register(app: typer.Typer) -> None:
     app.command("online")(online)
-
-
-def _fmt_s(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
 def _pct(x) -> str:
