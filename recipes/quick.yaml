@@ -12,14 +12,14 @@
 #   flexmatch lb0.9 soft ctx top100, n60    0.072                           9 s
 #   flexmatch lb0.5 hard global top5, n60   0.120                          12 s
 #   freematch lb0.7 hard global full, n60   0.058                          15 s
-#   at epoch 25 (metrics.jsonl): on n60 0.109 / 0.152 / 0.086, on n240 0.066 / 0.053 / 0.058.
+#   at epoch 25 (metrics.jsonl): on n60 0.109 / 0.152 / 0.086, on n240 0.066 / 0.058 / 0.053.
 # Before (offline scenes, 5 epochs) every variant gave ~0.24, worse than the constant. Collection epsilon 0.4 and
 # weight decay 1e-4 gave on n240 0.083 / 0.095 / 0.210 (seed 2 overfit the background) against on n60
 # 0.112 / 0.127 / 0.162; weight decay 1e-2 alone: n240 seed 2 0.157; lr 5e-4: n240 seed 2 0.188, n60 0.193.
 # This file (25 epochs), `sslbench ablate --only` from a fresh directory, 2 workers, the other job running:
 #   collect + split + 6 ON runs 47 s: on n60 0.109 / 0.152 / 0.086 (3.7-6.5 s), on n240 0.066 / 0.058 / 0.053
 #   (12.6-17.7 s); 6 flexmatch lb0.9 soft runs (seed 0) 40 s: 0.075-0.100 (8.6-15.1 s each).
-# Expected grid: 216 SSL runs x 40 s / 6 = ~24 min under that load (~20 min at the 9 s of an idle machine)
+# Expected grid: 216 SSL runs x 40 s / 6 = ~24 min under that load (~16 min at 9 s a run)
 # + ON runs ~36 s + collect and split ~11 s + report: ~21-25 min of the 30 min budget.
 description: "Table I (quick): the paper's grid on 32x32 online heightmaps, 60/240 train attempts, 40 eval, 25 epochs"
 dataset:
