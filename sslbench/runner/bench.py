@@ -15,7 +15,9 @@ def _recipe(root: Path, runs: int, epochs: int, resolution: int) -> Path:
     data = {
         "dataset": {"path": str(root / "ds"), "train_size": 24, "eval_size": 8, "negatives_per_image": 2},
         "train": {"epochs": epochs, "network": {"widths": [4, 8], "embed_dim": 8, "head_hidden": 8}},
-        "grid": {"axes": {"variant": ["on", "fixmatch"], "seed": list(range((runs + 1) // 2)), "train_size": [24]}},
+        # identical runs (one variant, several seeds): the figure measures the runner's parallelism,
+        # not how well a mix of short and long runs packs onto the workers
+        "grid": {"axes": {"variant": ["fixmatch"], "seed": list(range(runs)), "train_size": [24]}},
     }
     path = root / "bench.yaml"
     path.write_text(yaml.safe_dump(data))
@@ -48,7 +50,7 @@ def run(quick: bool) -> list[Figure]:
 
     from sslbench.runner.engines import start_context
 
-    runs, epochs, resolution = (4, 8, 16) if quick else (8, 4, 32)
+    runs, epochs, resolution = (4, 8, 16) if quick else (8, 12, 32)
     t0 = time.perf_counter()
     if sys.platform.startswith("linux"):
         start_context("forkserver")  # once per ablate process: not a per-run cost
@@ -63,7 +65,7 @@ def run(quick: bool) -> list[Figure]:
         w21, _, _ = _grid(recipe, root / "w2t1", 2, 1)
         w12, _, _ = _grid(recipe, root / "w1t2", 1, 2)
     rate = {k: n / w * 3600 for k, w in (("1x1", w11), ("2x1", w21), ("1x2", w12))}
-    detail = f"{n} runs of {epochs} epochs at {resolution}x{resolution}; runs/hour " + ", ".join(
+    detail = f"{n} identical FixMatch runs of {epochs} epochs at {resolution}x{resolution}; runs/hour " + ", ".join(
         f"{k}: {v:.0f}" for k, v in rate.items())
     scaling = rate["2x1"] / rate["1x1"]
     versus = rate["2x1"] / rate["1x2"]
