@@ -76,7 +76,7 @@ def test_ground_truth_maps_and_agreement_with_simulated_attempts():
         assert np.all(np.abs(action[0, 0]) < 1e-6)  # the floor's head-on action is straight down
         cam = cam_mod.make_camera(160, 120)
         color, depth = cam_mod.render(cell.client, cam)
-        _, height = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, ps)
+        _, height = project(color, depth, cam.intrinsics, cam.extrinsics, bounds, ps)
         ag = agreement(cell, q, action, height, bounds, ps, cfg, rng, samples=12)
         assert ag.checked == 12 and 0 < ag.positives < 12
         assert ag.rate >= 0.8

@@ -43,7 +43,7 @@ def gt_agreement(scenes: int, samples: int, resolution: int = 64) -> tuple[float
             cell_mod.drop_objects(cell, cell_mod.sample_scene("offline", (4, 4), rng), rng)
             q, action = ground_truth_maps(cell, bounds, ps, (resolution, resolution), cfg)
             color, depth = cam_mod.render(cell.client, cam)
-            _, height = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, ps)
+            _, height = project(color, depth, cam.intrinsics, cam.extrinsics, bounds, ps)
             ag = agreement(cell, q, action, height, bounds, ps, cfg, rng, samples=samples)
         finally:
             cell.close()

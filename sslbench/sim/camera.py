@@ -8,12 +8,12 @@ with OpenCV axes (x right, y down, z forward): the image's right is world +x and
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
 from sslbench.config import StrictModel
+from sslbench.logger import CameraInfo
 
 D415_FX_PER_WIDTH = 1005.0 / 1280.0
 CAMERA_HEIGHT = 0.60  # m above the bin floor
@@ -30,31 +30,16 @@ class NoiseConfig(StrictModel):
     edge_step: float = 0.01  # m
 
 
-@dataclass(frozen=True)
-class Camera:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    extrinsics: np.ndarray  # 4x4 camera-to-world
-
-    def intrinsics(self) -> dict:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy}
-
-
-def make_camera(width: int = 320, height: int = 240, camera_height: float = CAMERA_HEIGHT) -> Camera:
+def make_camera(width: int = 320, height: int = 240, camera_height: float = CAMERA_HEIGHT) -> CameraInfo:
     """The top-down camera centred over the bin."""
     f = D415_FX_PER_WIDTH * width
     ext = np.eye(4)
     ext[:3, :3] = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
     ext[:3, 3] = [0.0, 0.0, camera_height]
-    return Camera(width, height, f, f, (width - 1) / 2, (height - 1) / 2, ext)
+    return CameraInfo(width, height, f, f, (width - 1) / 2, (height - 1) / 2, ext)
 
 
-def render(client: int, cam: Camera, segmentation: bool = False):
+def render(client: int, cam: CameraInfo, segmentation: bool = False):
     """Render ``(color uint8 (h,w,3), depth float32 metres (h,w))`` (+ segmentation int32 if asked)."""
     eye = cam.extrinsics[:3, 3]
     forward = cam.extrinsics[:3, 2]

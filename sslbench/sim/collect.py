@@ -100,7 +100,7 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
     ``on_attempt(obs, choice, pick)``, when given, is called after each attempt is logged (online
     learning trains there, between grasps)."""
     from sslbench.geometry import pixel_to_world
-    from sslbench.logger import CameraInfo, GraspLogger
+    from sslbench.logger import GraspLogger
     from sslbench.sim import camera as cam_mod
     from sslbench.sim import cell as cell_mod
     from sslbench.sim.groundtruth import ground_truth_maps
@@ -130,8 +130,7 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
     try:
         source = {"kind": "simulation", "generator": {"name": "sslbench.sim", **cfg.data_settings()}}
         specs = cell_mod.sample_scene(cfg.scene_set, cell_mod.parse_object_count(cfg.objects), scene_rng)
-        camera = CameraInfo(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.extrinsics)
-        with GraspLogger(tmp_path, camera=camera, cell=cfg.cell_name, source=source,
+        with GraspLogger(tmp_path, camera=cam, cell=cfg.cell_name, source=source,
                          object_set=[s.name for s in cell_mod.OBJECT_SETS[cfg.scene_set]], bounds=bounds,
                          pixel_size=pixel_size, noise=cfg.noise_model.model_dump() if cfg.noise else None) as log:
             empty_color, empty_depth = frame()
@@ -176,7 +175,7 @@ def observe(color: np.ndarray, depth: np.ndarray, cam, bounds: np.ndarray, pixel
     from sslbench.ingest.heightmap import normals_from_height, project
     from sslbench.sim.policies import Observation
 
-    color_hm, height_hm = project(color, depth, cam.intrinsics(), cam.extrinsics, bounds, pixel_size)
+    color_hm, height_hm = project(color, depth, cam.intrinsics, cam.extrinsics, bounds, pixel_size)
     return Observation(color_hm, height_hm, normals_from_height(height_hm, pixel_size), pixel_size)
 
 
