@@ -8,7 +8,6 @@ with OpenCV axes (x right, y down, z forward): the image's right is world +x and
 
 from __future__ import annotations
 
-
 import numpy as np
 import pybullet as p
 
