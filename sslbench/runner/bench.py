@@ -61,11 +61,18 @@ def run(quick: bool) -> list[Figure]:
         recipe = _recipe(root, runs, epochs, resolution)
         if not quick:
             _grid(recipe, root / "warmup", 2, 1)  # page cache and lazy imports warm for every measured grid
-        w11, in11, n = _grid(recipe, root / "w1t1", 1, 1)
-        w21, _, _ = _grid(recipe, root / "w2t1", 2, 1)
-        w12, _, _ = _grid(recipe, root / "w1t2", 1, 2)
+        # each layout measured `reps` times, alternating, best wall time kept (a shared machine is noisy)
+        reps = 1 if quick else 2
+        walls: dict[tuple[int, int], list[tuple[float, float]]] = {(1, 1): [], (2, 1): [], (1, 2): []}
+        for rep in range(reps):
+            for (w, t), seen in walls.items():
+                wall, inside, n = _grid(recipe, root / f"w{w}t{t}-{rep}", w, t)
+                seen.append((wall, inside))
+        w11, in11 = min(walls[(1, 1)])
+        w21, w12 = min(walls[(2, 1)])[0], min(walls[(1, 2)])[0]
     rate = {k: n / w * 3600 for k, w in (("1x1", w11), ("2x1", w21), ("1x2", w12))}
-    detail = f"{n} identical FixMatch runs of {epochs} epochs at {resolution}x{resolution}; runs/hour " + ", ".join(
+    detail = (f"{n} identical FixMatch runs of {epochs} epochs at {resolution}x{resolution}, best of {reps}; "
+              "runs/hour ") + ", ".join(
         f"{k}: {v:.0f}" for k, v in rate.items())
     scaling = rate["2x1"] / rate["1x1"]
     versus = rate["2x1"] / rate["1x2"]
