@@ -26,3 +26,15 @@ def check_same_run(out: Path, resolved: dict, resumable: Collection[str], *, run
     for key in sorted(set(old) | set(resolved)):
         if key not in resumable and old.get(key) != resolved.get(key):
             raise UserError(f"{out} holds {run} with a different {key!r}; use {fresh_differ or fresh}")
+
+
+def finished_result(out: Path, checkpoint: str, progress_key: str, target: int) -> dict | None:
+    """The ``result.json`` of a run in ``out`` that needs no more work, else None: a run that
+    diverged, or one that ended "ok" with ``result[progress_key] == target`` (epochs, bins)."""
+    result_path = out / "result.json"
+    if not (result_path.exists() and (out / checkpoint).exists()):
+        return None
+    old = json.loads(result_path.read_text())
+    if old.get("status") == "diverged" or (old.get("status") == "ok" and old.get(progress_key) == target):
+        return old
+    return None

@@ -38,6 +38,7 @@ import torch
 from sslbench.atomic import write_bytes, write_json, write_text
 from sslbench.errors import UserError
 from sslbench.online.config import RESUMABLE_CHANGES, OnlineConfig
+from sslbench.rundir import finished_result
 
 CHECKPOINT = "checkpoint.pt"
 LOSS_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseudo_label_fraction")
@@ -105,11 +106,10 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
     cfg, init_ckpt = resolve(cfg)
     resolved = cfg.model_dump(mode="json")
     _check_same_run(out, resolved)
+    done = finished_result(out, CHECKPOINT, "bins", cfg.bins)
+    if done is not None:
+        return done
     ckpt_path, result_path = out / CHECKPOINT, out / "result.json"
-    if result_path.exists() and ckpt_path.exists():
-        old = json.loads(result_path.read_text())
-        if old.get("status") == "diverged" or (old.get("status") == "ok" and old.get("bins") == cfg.bins):
-            return old
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", resolved)
 

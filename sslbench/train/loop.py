@@ -28,6 +28,7 @@ from typing import Any
 import torch
 
 from sslbench.atomic import write_bytes, write_json, write_text
+from sslbench.rundir import finished_result
 from sslbench.errors import UserError
 from sslbench.train.config import TrainConfig
 
@@ -113,11 +114,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     resolved = cfg.model_dump(mode="json")
     _check_same_run(out, resolved)
 
+    done = finished_result(out, CHECKPOINT, "epochs", cfg.epochs)
+    if done is not None:
+        return done
     result_path = out / "result.json"
-    if result_path.exists() and (out / CHECKPOINT).exists():
-        old = json.loads(result_path.read_text())
-        if old.get("status") == "diverged" or (old.get("status") == "ok" and old.get("epochs") == cfg.epochs):
-            return old
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", resolved)
 
