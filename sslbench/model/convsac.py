@@ -94,8 +94,11 @@ def to_maps(columns: Tensor, b: int, h: int, w: int) -> Tensor:
 
 
 def pointwise(conv: nn.Conv2d, x: Tensor) -> Tensor:
-    """A 1x1 convolution on pixel columns (C_in, N) -> (C_out, N): ``weight @ x + bias``."""
-    return torch.addmm(conv.bias[:, None], conv.weight.flatten(1), x)
+    """A 1x1 convolution on pixel columns (C_in, N) -> (C_out, N): ``weight @ x + bias``.
+
+    The bias is added in place after the product: ``torch.addmm`` with a broadcast bias first copies the
+    bias into the whole output, which made it twice as slow as ``mm`` + ``add_`` on CPU."""
+    return torch.mm(conv.weight.flatten(1), x).add_(conv.bias[:, None])
 
 
 def _head(cin: int, hidden: int, cout: int) -> nn.Sequential:
@@ -176,7 +179,7 @@ class ConvSAC(nn.Module):
         a_n = (a - self.action_mid) / self.action_half
         layer = self.critic_head[0]
         weight = layer.weight.flatten(1)  # (hidden, E + 3): the embedding's columns, then the action's
-        first = torch.addmm(layer.bias[:, None], weight[:, :e], to_columns(emb)).addmm_(weight[:, e:], to_columns(a_n))
+        first = torch.mm(weight[:, :e], to_columns(emb)).addmm_(weight[:, e:], to_columns(a_n)).add_(layer.bias[:, None])
         return run_head(self.critic_head, first).view(b, h, w)
 
     def critic(self, emb: Tensor, a: Tensor) -> Tensor:
