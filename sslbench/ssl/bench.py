@@ -3,20 +3,25 @@ contextual curriculum, soft weighting and top-k.
 
 ``ssl.step_ratio`` times whole training steps (``sslbench.train.step.train_step``), FixMatch
 against ON, at batch 4 and 128 x 128 (quick: 64 x 64): one warm-up step each, then N repetitions
-with the two steps interleaved (ON, SSL, ON, SSL, ...) so that load drifts on a shared machine hit
-both alike. The figure is the ratio of the medians. On a CPU with one torch thread the step time is
-the process's CPU time (the step's own work: a step that other processes keep off the core is not
-counted as slower); with more threads or on CUDA it is wall-clock time (synchronized). The detail
-gives medians and minima of both clocks. The three overheads differ from their base only inside the
+with the steps interleaved (ON, SSL, encoder pass, ON, ...) so that load drifts on a shared machine
+hit all alike. The figure is the ratio of the medians. On a CPU the steps run on one torch thread,
+as the runner runs them (one run per core, one thread each: ``runner.2w1t_vs_1w2t``), and the step
+time is the process's CPU time (the step's own work: a step that other processes keep off the core
+is not counted as slower); on CUDA it is wall-clock time (synchronized). The detail gives medians
+and minima of both clocks, and splits the SSL step: the issue's floor of "two forward-backward
+passes" is measured as the ON step plus one more encoder forward+backward (no heads, no
+augmentation); the rest of the SSL step is what Eq. 2 adds on top, the actor and critic heads at
+every pixel of both views, the strong augmentation and the matching. The three overheads differ from their base only inside the
 PseudoLabeler, so they are measured there, where the difference is not drowned in the step's timing
 noise: (time of select + weights with the option - without it) / time of one SSL step.
 """
 
 from __future__ import annotations
 
+import contextlib
 import statistics
 import time
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
 
@@ -78,6 +83,33 @@ def _step_fns(res: int, device: torch.device, variants: dict[str, dict]) -> dict
     return fns
 
 
+def _encoder_pass_fn(res: int, device: torch.device) -> Callable[[], object]:
+    """One encoder forward+backward of a batch, without heads: the second pass of the issue's floor."""
+    from sslbench.model.convsac import ConvSAC
+
+    torch.manual_seed(0)
+    net = ConvSAC(TrainConfig(data="(bench)").network).to(device)
+    states = torch.rand(BATCH, 7, res, res, generator=torch.Generator().manual_seed(2)).to(device)
+
+    def encoder_pass() -> None:
+        net.zero_grad(set_to_none=True)
+        net.encode(states).mean().backward()
+
+    return encoder_pass
+
+
+@contextlib.contextmanager
+def _one_thread(device: torch.device) -> Iterator[None]:
+    """On a CPU, run the block on one torch thread (the runner's layout) and restore the count after."""
+    before = torch.get_num_threads()
+    if device.type == "cpu":
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _labeler_fns(res: int, device: torch.device, variants: dict[str, dict],
                  num_samples: int) -> dict[str, Callable[[], object]]:
     cpu = torch.Generator().manual_seed(1)
@@ -98,13 +130,23 @@ def run(quick: bool) -> list[Figure]:
     step_reps, lab_reps = (3, 10) if quick else (7, 30)
     where = f"batch {BATCH}, {res}x{res}, {device.type}"
 
-    times = _interleaved_times(_step_fns(res, device, {"on": {"variant": "on"}, "fixmatch": {"variant": "fixmatch"}}),
-                               step_reps, device)
+    with _one_thread(device):
+        return _measure(device, res, step_reps, lab_reps, where, quick)
+
+
+def _measure(device: torch.device, res: int, step_reps: int, lab_reps: int, where: str,
+             quick: bool) -> list[Figure]:
+    """The figures of :func:`run`, measured on the current thread count."""
+    fns = _step_fns(res, device, {"on": {"variant": "on"}, "fixmatch": {"variant": "fixmatch"}})
+    fns["encoder"] = _encoder_pass_fn(res, device)
+    times = _interleaved_times(fns, step_reps, device)
     threads = torch.get_num_threads()
-    clock = "cpu" if device.type == "cpu" and threads == 1 else "wall"
+    clock = "cpu" if device.type == "cpu" else "wall"
     med = {name: {c: statistics.median(v) for c, v in t.items()} for name, t in times.items()}
     low = {name: {c: min(v) for c, v in t.items()} for name, t in times.items()}
-    ratio = med["fixmatch"][clock] / med["on"][clock]
+    on, ssl = med["on"][clock], med["fixmatch"][clock]
+    ratio = ssl / on
+    floor = (on + med["encoder"][clock]) / on
 
     def clock_detail(c: str) -> str:
         return (f"{c} median FixMatch {med['fixmatch'][c] * 1e3:.0f} ms / ON {med['on'][c] * 1e3:.0f} ms "
@@ -112,7 +154,10 @@ def run(quick: bool) -> list[Figure]:
                 f"{low['on'][c] * 1e3:.0f} ms = {low['fixmatch'][c] / low['on'][c]:.2f}")
 
     figures = [Figure("ssl.step_ratio", ratio, "x", "<= 2.2", ratio <= 2.2,
-                      f"{clock_detail(clock)}; {clock_detail('wall' if clock == 'cpu' else 'cpu')}; {where}, "
+                      f"{clock_detail(clock)}; {clock_detail('wall' if clock == 'cpu' else 'cpu')}; "
+                      f"split: two forward-backward passes (ON step + one encoder pass of "
+                      f"{med['encoder'][clock] * 1e3:.0f} ms) = {floor:.2f}x, what Eq. 2 adds (heads at every "
+                      f"pixel of both views, strong augmentation, matching) = {ratio - floor:.2f}x; {where}, "
                       f"{threads} thread(s), {step_reps} interleaved repetitions after a warm-up, "
                       f"figure = {clock} medians")]
 
