@@ -110,6 +110,11 @@ def rendered(tmp_path_factory):
     inc.mkdir()
     (inc / "config.json").write_text(json.dumps({"ssl": ssl("flexmatch"), "seed": 9}))
     (inc / "lock").write_text("123")
+    # the online warm start: a checkpoint under a lock, not a run (neither counted nor reported)
+    warm = runs / "online-pretrain"
+    (warm / "offline").mkdir(parents=True)
+    (warm / ".lock").write_text("")
+    (warm / "pretrain.pt").write_bytes(b"\0")
     out = root / "out"
     summary = write_report(runs, out, formats=("markdown", "latex", "csv"))
     return root, out, summary

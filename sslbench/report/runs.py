@@ -1,8 +1,9 @@
 """Find and read run directories; the cell key of a run; what a recipe expects.
 
 A run directory holds ``config.json`` and ``result.json`` (and ``metrics.jsonl``, and ``run.json`` + ``DONE``
-when the runner made it). A directory with a config or a lock but no result is *incomplete*: it is counted,
-not reported.
+when the runner made it). A directory with ``config.json`` or ``run.json`` but no result is *incomplete*:
+it is counted, not reported. A lock alone does not make a run (the online warm start keeps its
+checkpoint under a lock too, ``runs/online-pretrain/``), since every run writes one of the two before training.
 """
 
 from __future__ import annotations
@@ -136,8 +137,9 @@ def read_metrics(path: Path) -> list[dict]:
     return rows
 
 
-def _has_lock(filenames: list[str]) -> bool:
-    return any(n == "lock" or n.upper() == "LOCK" or n.endswith(".lock") for n in filenames)
+def _started_run(filenames: list[str]) -> bool:
+    """A run's directory once it started: ``train`` writes config.json, the runner run.json first."""
+    return "config.json" in filenames or "run.json" in filenames
 
 
 def _load_run(path: Path) -> Run:
@@ -180,7 +182,7 @@ def load_runs(runs_dir: str | os.PathLike) -> RunSet:
                 runs.append(_load_run(here))
             except (ValueError, TypeError, KeyError, OSError) as exc:
                 unreadable.append(f"{here}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-        elif here != root and ("config.json" in filenames or _has_lock(filenames)):
+        elif here != root and _started_run(filenames):
             dirnames[:] = []
             incomplete.append(here)
     if not runs:
