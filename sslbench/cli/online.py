@@ -67,7 +67,6 @@ def online(
         load_online_recipe,
         plan_online,
         prepare_checkpoint,
-        write_specs,
     )
     from sslbench.runner.ablate import Plan, default_workers, execute
     from sslbench.runner.engines import EngineOptions
@@ -123,7 +122,6 @@ def online(
             console.print(f"the warm-start checkpoint {ckpt} will be made first (not timed above); run ids are provisional")
         return
 
-    write_specs(runs, specs)
     plan = Plan(runs=runs, total=total, dataset_fingerprint=fingerprint, recipe_hash=runs[0].meta["recipe_hash"],
                 train_size=0)
     console.print(f"[bold]online[/bold] {recipe_path}: {len(runs)} runs, {done} done, {len(runs) - done} to run "

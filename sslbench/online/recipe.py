@@ -16,11 +16,9 @@ A recipe has four parts::
 
 Relative paths are taken from the current directory. Runs are planned, named and identified with the
 runner's functions (``expand``, ``run_words``, ``run_id`` over the resolved OnlineConfig and the
-checkpoint's SHA-256) and executed by its engines (``sslbench.runner.ablate.execute``).
-
-Adapter (until the runner's worker can validate a config model other than TrainConfig): the planned
-run's ``config`` is its TrainConfig view (what the worker validates), and the full OnlineConfig is written
-to ``RUN_DIR/online.json`` before execution; :func:`run_task` (the worker's train function) reads it.
+checkpoint's SHA-256) and executed by its engines (``sslbench.runner.ablate.execute``): each planned
+run carries its resolved OnlineConfig (``config_model`` names the class the worker validates it with),
+and :func:`run_task` is the worker's train function.
 """
 
 from __future__ import annotations
@@ -36,8 +34,8 @@ from sslbench.errors import UserError
 from sslbench.online.config import OnlineConfig
 from sslbench.runner.recipe import Grid
 
-SPEC_FILE = "online.json"
 TRAIN_FN = "sslbench.online.recipe:run_task"
+CONFIG_MODEL = "sslbench.online.config:OnlineConfig"
 
 
 class PretrainSpec(StrictModel):
@@ -189,31 +187,15 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
         name = f"online-{run_words(point.values)}-{rid}"
         run_dir = Path(runs_dir) / name
         runs.append(PlannedRun(run_id=rid, name=name, block=point.block, axes=axes,
-                               config=cfg.train_config(str(run_dir / "dataset")).model_dump(mode="json"),
-                               run_dir=str(run_dir), meta=meta))
+                               config=cfg.model_dump(mode="json"), run_dir=str(run_dir), meta=meta,
+                               config_model=CONFIG_MODEL))
     seeds = sorted({r.axes["seed"] for r in runs})
     runs.sort(key=lambda r: seeds.index(r.axes["seed"]))
     return runs, specs, len(points)
 
 
-def write_specs(runs, specs: dict[str, OnlineConfig]) -> None:
-    """The adapter: each run's full OnlineConfig in RUN_DIR/online.json, read by :func:`run_task`."""
-    from sslbench.atomic import write_json
-
-    for r in runs:
-        if not r.done:
-            write_json(Path(r.run_dir) / SPEC_FILE, specs[r.run_id].model_dump(mode="json"))
-
-
-def run_task(cfg, run_dir: str | Path, progress: bool = False) -> dict:
-    """The worker's train function: ``cfg`` is the run's TrainConfig view; the run is RUN_DIR/online.json."""
-    import json
-
+def run_task(cfg: OnlineConfig, run_dir: str | Path, progress: bool = False) -> dict:
+    """The worker's train function: one online run (``cfg`` already validated, threads and device set)."""
     from sslbench.online.loop import run_online
 
-    spec = Path(run_dir) / SPEC_FILE
-    if not spec.is_file():
-        raise UserError(f"{spec} is missing; plan the run with sslbench online")
-    online = validate(OnlineConfig, json.loads(spec.read_text()), where=str(spec))
-    online = online.model_copy(update={"threads": cfg.threads, "device": cfg.device})
-    return run_online(online, run_dir, progress=progress)
+    return run_online(cfg, run_dir, progress=progress)

@@ -19,6 +19,8 @@ from sslbench.train.config import TrainConfig
 
 DONE = "DONE"
 LOCK = ".lock"
+#: The config model a run's ``config`` is validated with, unless its task names another (``config_model``).
+TRAIN_CONFIG = "sslbench.train.config:TrainConfig"
 #: Fields that say how a run is executed, not what it computes: left out of the run id.
 EXECUTION_FIELDS = ("data", "threads")
 
@@ -34,7 +36,10 @@ def run_id(cfg: TrainConfig, dataset_fingerprint: str) -> str:
 
 @dataclass
 class PlannedRun:
-    """One run of a grid: what the worker needs (plain data, picklable) and where it goes."""
+    """One run of a grid: what the worker needs (plain data, picklable) and where it goes.
+
+    ``config`` is validated in the worker with ``config_model`` (``module:Class``, a StrictModel with
+    ``threads`` and ``device`` fields) and handed to the task's train function."""
 
     run_id: str
     name: str
@@ -43,6 +48,7 @@ class PlannedRun:
     config: dict[str, Any]
     run_dir: str
     meta: dict[str, Any] = field(default_factory=dict)
+    config_model: str = TRAIN_CONFIG
 
     @property
     def done(self) -> bool:

@@ -18,7 +18,7 @@ from typing import Any
 
 from sslbench import __version__
 from sslbench.atomic import write_json, write_text
-from sslbench.runner.store import DONE, RunLock, is_done, read_json
+from sslbench.runner.store import DONE, TRAIN_CONFIG, RunLock, is_done, read_json
 
 DEFAULT_TRAIN = "sslbench.train:train"
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -79,9 +79,8 @@ def execute_run(task: dict) -> dict:
             return _outcome(task, "done", **_summary(run_dir))
         threads = int(task.get("threads") or 1)
         torch_threads = set_thread_budget(threads)
-        from sslbench.train.config import TrainConfig
-
-        cfg = TrainConfig.model_validate({**task["config"], "threads": threads})
+        model = _load(task.get("config_model") or TRAIN_CONFIG)
+        cfg = model.model_validate({**task["config"], "threads": threads})
         meta = {
             "run_id": task["run_id"], "name": task["name"], "block": task["block"], "axes": task["axes"],
             "sslbench_version": __version__, **task.get("meta", {}),
