@@ -2,7 +2,9 @@
 writes them) ingests: frames matched by stamp, bgr8 / 16UC1 mm / 32FC1 m decoded, markers honoured."""
 
 import json
+import struct
 
+import cv2
 import numpy as np
 import pytest
 from mcap_ros2.writer import Writer
@@ -25,6 +27,21 @@ CAMERA_INFO = ("std_msgs/Header header\nuint32 height\nuint32 width\nstring dist
                "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\n"
                "uint32 width\nbool do_rectify\n")
 STRING = "string data\n"
+COMPRESSED = f"std_msgs/Header header\nstring format\nuint8[] data\n{SEP}\n{HEADER}{SEP}\n{TIME}"
+#: compressedDepth's inverse-depth quantization for 32FC1 (image_transport's defaults: 100, max 10 m)
+QUANT_A = 100.0 * 101.0
+QUANT_B = 1.0 - QUANT_A / 10.0
+
+
+def compressed_depth(depth, encoding):
+    """What image_transport's compressedDepth publisher sends for a depth map in metres."""
+    if encoding == "16UC1":
+        raw, a, b = np.round(depth * 1000).astype(np.uint16), 0.0, 0.0
+    else:
+        raw, a, b = np.round(QUANT_A / depth + QUANT_B).astype(np.uint16), QUANT_A, QUANT_B
+    ok, png = cv2.imencode(".png", raw)
+    assert ok
+    return struct.pack("<iff", 0, a, b) + png.tobytes(), f"{encoding}; compressedDepth png"
 BOUNDS = np.array([[0.0, 0.32], [0.0, 0.32], [0.0, 0.3]])
 RES = 32
 TOPICS = "color=/cam/color,depth=/cam/depth,info=/cam/info,grasp=/grasp/result"
@@ -34,12 +51,15 @@ def header(ns):
     return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera_color_optical_frame"}
 
 
-def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1):
+def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1, compressed=None):
+    """``compressed``: None (raw Image topics) or the colour codec ("png", "jpeg") of CompressedImage
+    topics, with depth as compressedDepth png."""
     intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
     rng = np.random.default_rng(1)
     expected = []
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=4096)
+        s_jpg = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED) if compressed else None
         s_img, s_info, s_str = (w.register_msgdef("sensor_msgs/msg/Image", IMAGE),
                                 w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO),
                                 w.register_msgdef("std_msgs/msg/String", STRING))
@@ -47,6 +67,14 @@ def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=T
 
         def frame(color, depth, ns):
             bgr = np.ascontiguousarray(color[..., ::-1])
+            if compressed:
+                data = cv2.imencode("." + compressed, bgr)[1].tobytes()
+                w.write_message("/cam/color", s_jpg, {"header": header(ns), "format": f"bgr8; {compressed} compressed bgr8",
+                                                      "data": data}, log_time=ns, publish_time=ns)
+                data, fmt = compressed_depth(depth, depth_encoding)
+                w.write_message("/cam/depth", s_jpg, {"header": header(ns + 1000), "format": fmt, "data": data},
+                                log_time=ns + 1000, publish_time=ns + 1000)
+                return
             w.write_message("/cam/color", s_img, {"header": header(ns), "height": 48, "width": 64,
                                                   "encoding": "bgr8", "is_bigendian": 0, "step": 64 * 3,
                                                   "data": bgr.tobytes()}, log_time=ns, publish_time=ns)
@@ -110,6 +138,46 @@ def test_ros2_bag_ingests(tmp_path, depth_encoding):
         assert np.mean(np.all(att.color == color_hm, axis=-1)) > 0.98
     again = ingest_logs([bag], tmp_path / "data", resolution=RES, ros2_topics=TOPICS)
     assert again.attempts_added == 0
+
+
+@pytest.mark.parametrize("codec,depth_encoding", [("png", "16UC1"), ("png", "32FC1"), ("jpeg", "16UC1")])
+def test_ros2_compressed_topics_ingest(tmp_path, codec, depth_encoding):
+    """CompressedImage colour (png exact, jpeg close) and compressedDepth png depth: 16UC1 to the
+    millimetre, 32FC1's quantized inverse depth within 0.05 mm at 0.6 m; the heightmaps are those of
+    the decoded frames."""
+    from sslbench.ingest.ros2 import decode_ros_compressed
+
+    bag = tmp_path / "run.mcap"
+    expected, intr, ext = write_bag(bag, depth_encoding, compressed=codec)
+    report = ingest_logs([bag], tmp_path / "data", resolution=RES, ros2_topics=TOPICS)
+    assert report.complete and report.attempts_added == 3
+    store = DatasetStore.open(tmp_path / "data")
+    for i, exp in enumerate(expected):
+        data, fmt = compressed_depth(exp["depth"], depth_encoding)
+        depth = decode_ros_compressed(data, fmt, "depth", "test")
+        assert np.abs(depth - exp["depth"]).max() < (5e-4 if depth_encoding == "16UC1" else 5e-5)
+        att = store.attempt(i)
+        color_hm, height_hm = project(exp["color"], depth, intr, ext, BOUNDS, store.meta.pixel_size)
+        assert height_hm.max() > 0.015 and np.abs(att.height - height_hm).max() < 1e-4
+        diff = np.abs(att.color.astype(int) - color_hm.astype(int))
+        if codec == "png":
+            assert np.mean(np.all(diff == 0, axis=-1)) > 0.98
+        else:
+            assert np.mean(diff) < 6.0
+
+
+@pytest.mark.parametrize("fmt,data,message", [
+    ("16UC1; compressedDepth rvl", b"\0" * 32, "RVL"),
+    ("bgr8; jpeg compressed bgr8", b"\0" * 32, "lossy or unknown"),
+    ("16UC1; compressedDepth png", b"\0" * 32, "holds no PNG"),
+    ("8UC1; compressedDepth png", b"\0" * 12 + b"\x89PNG\r\n\x1a\n", "'8UC1' is not supported"),
+])
+def test_ros2_compressed_depth_errors_are_one_line(fmt, data, message):
+    from sslbench.ingest.ros2 import decode_ros_compressed
+
+    with pytest.raises(UserError, match=message) as info:
+        decode_ros_compressed(data, fmt, "depth", "bag.mcap: /cam/depth at t=1.0 s")
+    assert "\n" not in str(info.value) and str(info.value).startswith("bag.mcap: /cam/depth")
 
 
 def test_ros2_missing_topic_lists_the_bag_topics(tmp_path):

@@ -2,8 +2,14 @@
 
 Topic mapping (``--topics color=...,depth=...,info=...,grasp=...``):
 
-* ``color``: ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8, bgra8);
-* ``depth``: ``sensor_msgs/msg/Image`` (16UC1 in millimetres, 32FC1 in metres), aligned to colour;
+* ``color``: ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8, bgra8) or ``sensor_msgs/msg/CompressedImage``
+  (image_transport's ``compressed``: JPEG, PNG or WebP);
+* ``depth``: ``sensor_msgs/msg/Image`` (16UC1 in millimetres, 32FC1 in metres) or
+  ``sensor_msgs/msg/CompressedImage`` from image_transport's ``compressedDepth`` (format
+  ``"16UC1; compressedDepth png"``: the PNG holds millimetres; ``"32FC1; compressedDepth png"``: the
+  PNG holds quantized inverse depth, ``depth = a / (v - b)`` with ``(a, b)`` from the 12-byte header
+  before the PNG, ``v = 0`` missing) or a lossless 16-bit PNG in millimetres; aligned to colour.
+  Lossy depth (JPEG) and RVL-coded compressedDepth are refused with a one-line error;
 * ``info``: ``sensor_msgs/msg/CameraInfo`` (the first message gives the intrinsics, from ``k``);
 * ``grasp``: ``std_msgs/msg/String`` whose ``data`` is one JSON object (datasets/logs.md):
   ``{"event": "empty_bin"}`` begins an episode (its frame is the empty-bin background),
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -34,8 +41,12 @@ from sslbench.ingest.reader import Dropped, Frame, RawAttempt, RawEpisode, image
 from sslbench.logger import CameraInfo
 
 ROLES = ("color", "depth", "info", "grasp")
-SCHEMAS = {"color": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image",
-           "info": "sensor_msgs/msg/CameraInfo", "grasp": "std_msgs/msg/String"}
+IMAGE, COMPRESSED = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"
+SCHEMAS = {"color": (IMAGE, COMPRESSED), "depth": (IMAGE, COMPRESSED),
+           "info": ("sensor_msgs/msg/CameraInfo",), "grasp": ("std_msgs/msg/String",)}
+#: compressedDepth's ConfigHeader before the image: int32 format, float32 depthParam[2] (little-endian)
+DEPTH_HEADER = struct.Struct("<iff")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DEFAULT_TOLERANCE_S = 0.05
 
 _SEP = "=" * 80
@@ -45,6 +56,7 @@ _HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\
 IMAGE_MSGDEF = (
     "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\n"
     f"uint32 step\nuint8[] data\n{_SEP}\n{_HEADER}{_SEP}\n{_TIME}")
+COMPRESSED_IMAGE_MSGDEF = f"std_msgs/Header header\nstring format\nuint8[] data\n{_SEP}\n{_HEADER}{_SEP}\n{_TIME}"
 CAMERA_INFO_MSGDEF = (
     "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
     "float64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\n"
@@ -71,6 +83,49 @@ def parse_topics(text: str | dict) -> dict[str, str]:
         raise UserError(f"--topics needs exactly {', '.join(ROLES)}; "
                         + (f"unknown {', '.join(unknown)}" if unknown else f"missing {', '.join(missing)}"))
     return pairs
+
+
+def decode_ros_compressed(buf: bytes, fmt: str, role: str, at: str) -> np.ndarray:
+    """A ``sensor_msgs/CompressedImage`` as colour (uint8 RGB) or depth (float32 metres, NaN missing).
+
+    ``fmt`` is image_transport's format string, e.g. ``"bgr8; jpeg compressed bgr8"``, ``"png"`` or
+    ``"16UC1; compressedDepth png"`` (see the module docstring for depth)."""
+    import cv2
+
+    from sslbench.ingest.reader import decode_compressed
+
+    low = fmt.lower()
+    if role == "color":
+        codec = next((c for c in ("png", "jpeg", "jpg", "webp") if c in low), fmt)
+        return decode_compressed(buf, codec, at)
+    if "rvl" in low:
+        raise UserError(f"{at}: compressedDepth format {fmt!r} (RVL) is not supported; record depth as "
+                        f"compressedDepth png or raw sensor_msgs/Image")
+    if "compresseddepth" in low:
+        start = buf.find(PNG_SIGNATURE, 0, DEPTH_HEADER.size + len(PNG_SIGNATURE))
+        if start < 0:
+            raise UserError(f"{at}: compressedDepth data ({fmt!r}) holds no PNG after its header")
+        encoding = low.split(";")[0].strip()
+        if encoding not in ("16uc1", "32fc1", "mono16"):
+            raise UserError(f"{at}: compressedDepth of {fmt.split(';')[0].strip()!r} is not supported "
+                            f"(16UC1 or 32FC1)")
+        if encoding == "32fc1" and start < DEPTH_HEADER.size:
+            raise UserError(f"{at}: 32FC1 compressedDepth needs its 12-byte header (quantization a, b)")
+        _, quant_a, quant_b = DEPTH_HEADER.unpack_from(buf) if encoding == "32fc1" else (0, 0.0, 0.0)
+        buf = buf[start:]
+    elif "png" in low:
+        encoding = "16uc1"  # a plain PNG on a depth topic: 16-bit millimetres
+    else:
+        raise UserError(f"{at}: compressed depth format {fmt!r} is not accepted (lossy or unknown); "
+                        f"use compressedDepth png or raw sensor_msgs/Image")
+    img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise UserError(f"{at}: compressed depth ({fmt!r}) does not decode as a single-channel 16-bit PNG")
+    if encoding == "32fc1":
+        v = img.astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(img > 0, np.float32(quant_a) / (v - np.float32(quant_b)), np.float32(np.nan))
+    return img.astype(np.float32) * np.float32(1e-3)
 
 
 def _ns(stamp) -> int:
@@ -118,9 +173,9 @@ class Ros2Bag:
             if topic not in present:
                 have = ", ".join(f"{t} ({s})" for t, s in sorted(present.items())) or "none"
                 raise UserError(f"{self.path}: {role} topic {topic!r} is not in the bag; the bag has: {have}")
-            if present[topic] != SCHEMAS[role]:
+            if present[topic] not in SCHEMAS[role]:
                 raise UserError(f"{self.path}: {role} topic {topic!r} has schema {present[topic]!r}, "
-                                f"expected {SCHEMAS[role]}")
+                                f"expected {' or '.join(SCHEMAS[role])}")
         self._factory = DecoderFactory()
         self._decoders: dict[str, Any] = {}
         self._schema_cls = Schema
@@ -147,10 +202,16 @@ class Ros2Bag:
             raise UserError(f"{at}: message does not decode as {msg.schema_name} ({type(exc).__name__})") from None
 
     def _frame_array(self, decoded, role: str, at: str) -> np.ndarray:
-        w, h = int(decoded.width), int(decoded.height)
+        if hasattr(decoded, "format"):  # sensor_msgs/CompressedImage
+            arr = decode_ros_compressed(bytes(decoded.data), str(decoded.format), role, at)
+            h, w = arr.shape[:2]
+        else:
+            w, h = int(decoded.width), int(decoded.height)
         if (w, h) != (self.camera.width, self.camera.height):
             raise UserError(f"{at}: frame size {w}x{h} disagrees with the intrinsics "
                             f"({self.camera.width}x{self.camera.height})")
+        if hasattr(decoded, "format"):
+            return arr
         return image_from_buffer(bytes(decoded.data), w, h, int(decoded.step), str(decoded.encoding), role, at,
                                  bigendian=bool(decoded.is_bigendian))
 
