@@ -17,6 +17,16 @@ from __future__ import annotations
 import numpy as np
 
 
+def quaternion_to_matrix(q) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion ``(x, y, z, w)`` (ROS order; normalized here)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def euler_to_matrix(euler: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from Euler angles ``(..., 3)`` (extrinsic x-y-z)."""
     euler = np.asarray(euler, dtype=np.float64)

@@ -14,6 +14,7 @@ from sslbench.errors import UserError
 from sslbench.geometry import world_to_pixel
 from sslbench.ingest import ingest_logs
 from sslbench.ingest.heightmap import project
+from sslbench.ingest.ros2 import TF_MESSAGE_MSGDEF, Ros2Bag
 from sslbench.ingest.synthetic import look_down_camera, random_boxes, render
 
 SEP = "=" * 80
@@ -51,9 +52,16 @@ def header(ns):
     return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera_color_optical_frame"}
 
 
-def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1, compressed=None):
+def transform_stamped(ns, parent, child, xyz, q):
+    return {"header": {**header(ns), "frame_id": parent}, "child_frame_id": child,
+            "transform": {"translation": dict(zip("xyz", map(float, xyz))), "rotation": dict(zip("xyzw", map(float, q)))}}
+
+
+def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1, compressed=None,
+              tf=None, marker=None):
     """``compressed``: None (raw Image topics) or the colour codec ("png", "jpeg") of CompressedImage
-    topics, with depth as compressedDepth png."""
+    topics, with depth as compressedDepth png. ``tf``: TFMessages (lists of (parent, child, xyz, xyzw))
+    written on /tf_static; ``marker``: what the empty_bin marker carries instead of camera_extrinsics."""
     intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
     rng = np.random.default_rng(1)
     expected = []
@@ -95,11 +103,17 @@ def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=T
                 "binning_x": 0, "binning_y": 0,
                 "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
         w.write_message("/cam/info", s_info, info, log_time=t, publish_time=t)
+        if tf is not None:
+            s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", TF_MESSAGE_MSGDEF)
+            for k, transforms in enumerate(tf):
+                w.write_message("/tf_static", s_tf, {"transforms": [transform_stamped(t, *e) for e in transforms]},
+                                log_time=t + k, publish_time=t + k)
         bg = render(intr, ext, [])
         for e in range(episodes):
             t0 = t + e * 100 * 10**9
             frame(*bg, t0 + 10**8)
-            grasp({"event": "empty_bin", "stamp": (t0 + 10**8) / 1e9 + stamp_offset_s, "camera_extrinsics": ext.tolist(),
+            pose = {"camera_extrinsics": ext.tolist()} if marker is None else marker
+            grasp({"event": "empty_bin", "stamp": (t0 + 10**8) / 1e9 + stamp_offset_s, **pose,
                    "bounds": BOUNDS.tolist(), "cell": "ros-cell"}, t0 + 2 * 10**8)
             for k in range(grasps):
                 ns = t0 + (k + 1) * 10**9
@@ -178,6 +192,81 @@ def test_ros2_compressed_depth_errors_are_one_line(fmt, data, message):
     with pytest.raises(UserError, match=message) as info:
         decode_ros_compressed(data, fmt, "depth", "bag.mcap: /cam/depth at t=1.0 s")
     assert "\n" not in str(info.value) and str(info.value).startswith("bag.mcap: /cam/depth")
+
+
+#: ROS's camera_link -> optical frame rotation (x right, y down, z forward in a body-axes link)
+OPTICAL = (-0.5, 0.5, -0.5, 0.5)
+
+
+def matrix_to_quaternion(r):
+    """(x, y, z, w) of a rotation matrix (the test's own conversion, for a matrix with w well above 0)."""
+    w = np.sqrt(max(0.0, 1.0 + np.trace(r))) / 2.0
+    if w > 1e-3:
+        return ((r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w), w)
+    x = np.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2.0
+    return (x, (r[0, 1] + r[1, 0]) / (4 * x), (r[0, 2] + r[2, 0]) / (4 * x), (r[2, 1] - r[1, 2]) / (4 * x))
+
+
+def camera_tf(ext, base_offset=(0.0, 0.0, 0.0)):
+    """/tf_static edges world -> base_link -> camera_link -> camera_color_optical_frame giving ``ext``."""
+    from sslbench.geometry import quaternion_to_matrix
+
+    r_link_opt = quaternion_to_matrix(OPTICAL)
+    assert np.allclose(r_link_opt, [[0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # the ROS convention, checked
+    r_base_link = ext[:3, :3] @ r_link_opt.T
+    link_xyz = ext[:3, 3] - np.asarray(base_offset)
+    return [("world", "base_link", base_offset, (0, 0, 0, 1)),
+            ("base_link", "camera_link", link_xyz, matrix_to_quaternion(r_base_link)),
+            ("camera_link", "camera_color_optical_frame", (0, 0, 0), OPTICAL)]
+
+
+def test_ros2_extrinsics_from_tf_static(tmp_path):
+    """Without camera_extrinsics in the marker, /tf_static gives the same camera and the same dataset;
+    a world_frame in the marker moves the world; a marker and a tf that disagree are refused."""
+    plain = tmp_path / "plain.mcap"
+    _, _, ext = write_bag(plain)
+    tf_bag = tmp_path / "tf.mcap"
+    # the edges in two messages, as several static publishers write them
+    edges = camera_tf(ext, base_offset=(0.05, 0.0, 0.0))
+    write_bag(tf_bag, tf=[edges[:1], edges[1:]], marker={})
+    bag = Ros2Bag(tf_bag, TOPICS + ",tf=/tf_static")
+    assert np.allclose(bag.camera.extrinsics, ext, atol=1e-9)
+    a = ingest_logs([plain], tmp_path / "a", resolution=RES, ros2_topics=TOPICS)
+    b = ingest_logs([tf_bag], tmp_path / "b", resolution=RES, ros2_topics=TOPICS + ",tf=/tf_static")
+    assert a.attempts_added == b.attempts_added == 3
+    sa, sb = DatasetStore.open(tmp_path / "a"), DatasetStore.open(tmp_path / "b")
+    for i in range(3):
+        assert np.allclose(sa.attempt(i).height, sb.attempt(i).height, atol=1e-4)
+        assert sa.attempt(i).pixel == sb.attempt(i).pixel
+
+    base = tmp_path / "base.mcap"
+    write_bag(base, tf=[edges], marker={"world_frame": "base_link"})
+    shifted = ext.copy()
+    shifted[0, 3] -= 0.05
+    assert np.allclose(Ros2Bag(base, TOPICS + ",tf=/tf_static").camera.extrinsics, shifted, atol=1e-9)
+
+    both = tmp_path / "both.mcap"
+    write_bag(both, tf=[camera_tf(ext, base_offset=(0.02, 0.0, 0.0))[:1] + edges[1:]])
+    with pytest.raises(UserError, match=r"camera_extrinsics and /tf_static disagree by 30.0 mm"):
+        Ros2Bag(both, TOPICS + ",tf=/tf_static")
+
+
+@pytest.mark.parametrize("tf,message", [
+    ("moves", r"transform world -> base_link changes within the bag \(by 5.0 mm.*fixed camera"),
+    ("unknown_camera", r"no transform to the camera frame 'camera_color_optical_frame' \(child frames: base_link"),
+    ("no_tf", r"no camera_extrinsics .* and no tf topic mapped"),
+])
+def test_ros2_tf_errors_are_one_line(tmp_path, tf, message):
+    _, _, ext = write_bag(tmp_path / "ref.mcap", grasps=1)
+    edges = camera_tf(ext)
+    messages = {"moves": [edges, [("world", "base_link", (0.005, 0.0, 0.0), (0, 0, 0, 1))]],
+                "unknown_camera": [edges[:2]], "no_tf": [edges]}[tf]
+    bag = tmp_path / "bad.mcap"
+    write_bag(bag, grasps=1, tf=messages, marker={})
+    topics = TOPICS if tf == "no_tf" else TOPICS + ",tf=/tf_static"
+    with pytest.raises(UserError, match=message) as info:
+        Ros2Bag(bag, topics)
+    assert "\n" not in str(info.value)
 
 
 def test_ros2_missing_topic_lists_the_bag_topics(tmp_path):

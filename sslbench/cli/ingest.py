@@ -21,7 +21,7 @@ def ingest(
                                        help="Exit 0 even when damaged logs lost attempts."),
     ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP); needs --topics."),
     topics: str = typer.Option(None, "--topics",
-                               help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=..."),
+                               help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=...[,tf=/tf_static]"),
     tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
 ) -> None:
     """Project camera frames to heightmaps and append complete episodes to the dataset (idempotent).

@@ -11,6 +11,12 @@ Topic mapping (``--topics color=...,depth=...,info=...,grasp=...``):
   before the PNG, ``v = 0`` missing) or a lossless 16-bit PNG in millimetres; aligned to colour.
   Lossy depth (JPEG) and RVL-coded compressedDepth are refused with a one-line error;
 * ``info``: ``sensor_msgs/msg/CameraInfo`` (the first message gives the intrinsics, from ``k``);
+* ``tf`` (optional): ``tf2_msgs/msg/TFMessage``, usually ``/tf_static``: the camera's extrinsics
+  when no marker message gives ``camera_extrinsics``. The camera frame is the CameraInfo's
+  ``header.frame_id`` (an optical frame: x right, y down, z forward, as OpenCV); the world frame is
+  the marker's ``world_frame``, else the root of the camera's tree (the frame the grasp points are
+  in). The camera must be fixed: a transform that changes within the bag is an error. When both
+  are given, they must agree (5 mm, 1 degree);
 * ``grasp``: ``std_msgs/msg/String`` whose ``data`` is one JSON object (datasets/logs.md):
   ``{"event": "empty_bin"}`` begins an episode (its frame is the empty-bin background),
   ``{"event": "grasp", "grasp_point": [x,y,z], "orientation": [r,p,y], "success": true, ...}`` is one
@@ -41,9 +47,15 @@ from sslbench.ingest.reader import Dropped, Frame, RawAttempt, RawEpisode, image
 from sslbench.logger import CameraInfo
 
 ROLES = ("color", "depth", "info", "grasp")
+OPTIONAL_ROLES = ("tf",)
 IMAGE, COMPRESSED = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"
 SCHEMAS = {"color": (IMAGE, COMPRESSED), "depth": (IMAGE, COMPRESSED),
-           "info": ("sensor_msgs/msg/CameraInfo",), "grasp": ("std_msgs/msg/String",)}
+           "info": ("sensor_msgs/msg/CameraInfo",), "grasp": ("std_msgs/msg/String",),
+           "tf": ("tf2_msgs/msg/TFMessage",)}
+#: a transform that moves by more than this within a bag means the camera is not fixed (metres, radians)
+TF_STILL = (1e-3, np.deg2rad(0.1))
+#: a marker's camera_extrinsics and the tf tree must agree this well (metres, radians)
+TF_AGREE = (5e-3, np.deg2rad(1.0))
 #: compressedDepth's ConfigHeader before the image: int32 format, float32 depthParam[2] (little-endian)
 DEPTH_HEADER = struct.Struct("<iff")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -64,23 +76,30 @@ CAMERA_INFO_MSGDEF = (
     "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\n"
     "bool do_rectify\n")
 STRING_MSGDEF = "string data\n"
+TF_MESSAGE_MSGDEF = (
+    f"geometry_msgs/TransformStamped[] transforms\n{_SEP}\nMSG: geometry_msgs/TransformStamped\n"
+    f"std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n{_SEP}\n"
+    "MSG: geometry_msgs/Transform\ngeometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"
+    f"{_SEP}\nMSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n{_SEP}\n"
+    f"MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n{_SEP}\n{_HEADER}{_SEP}\n{_TIME}")
 
 
 def parse_topics(text: str | dict) -> dict[str, str]:
-    """``"color=/a,depth=/b,info=/c,grasp=/d"`` -> ``{"color": "/a", ...}`` (all four roles required)."""
+    """``"color=/a,depth=/b,info=/c,grasp=/d[,tf=/e]"`` -> ``{"color": "/a", ...}`` (four roles required,
+    ``tf`` optional)."""
     if isinstance(text, dict):
         pairs = dict(text)
     else:
         pairs = {}
         for part in filter(None, (p.strip() for p in str(text).split(","))):
             if "=" not in part:
-                raise UserError(f"--topics: {part!r} is not role=topic (roles: {', '.join(ROLES)})")
+                raise UserError(f"--topics: {part!r} is not role=topic (roles: {', '.join(ROLES + OPTIONAL_ROLES)})")
             role, topic = (s.strip() for s in part.split("=", 1))
             pairs[role] = topic
-    unknown = sorted(set(pairs) - set(ROLES))
+    unknown = sorted(set(pairs) - set(ROLES) - set(OPTIONAL_ROLES))
     missing = [r for r in ROLES if r not in pairs]
     if unknown or missing:
-        raise UserError(f"--topics needs exactly {', '.join(ROLES)}; "
+        raise UserError(f"--topics needs {', '.join(ROLES)} (and optionally {', '.join(OPTIONAL_ROLES)}); "
                         + (f"unknown {', '.join(unknown)}" if unknown else f"missing {', '.join(missing)}"))
     return pairs
 
@@ -126,6 +145,68 @@ def decode_ros_compressed(buf: bytes, fmt: str, role: str, at: str) -> np.ndarra
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(img > 0, np.float32(quant_a) / (v - np.float32(quant_b)), np.float32(np.nan))
     return img.astype(np.float32) * np.float32(1e-3)
+
+
+def _transform(t) -> np.ndarray:
+    """A geometry_msgs/Transform as a 4x4 matrix (the child frame's pose in the parent frame)."""
+    from sslbench.geometry import quaternion_to_matrix
+
+    m = np.eye(4)
+    r = t.rotation
+    m[:3, :3] = quaternion_to_matrix([r.x, r.y, r.z, r.w])
+    m[:3, 3] = [t.translation.x, t.translation.y, t.translation.z]
+    return m
+
+
+def _pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(metres, radians) between two 4x4 poses."""
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+class TfTree:
+    """Static transforms read from TFMessages: ``parent -> child`` edges, each a 4x4 child pose in parent."""
+
+    def __init__(self):
+        self.edges: dict[str, tuple[str, np.ndarray]] = {}  # child -> (parent, pose of child in parent)
+
+    def add(self, msg, at: str) -> None:
+        for ts in msg.transforms:
+            parent, child = str(ts.header.frame_id).lstrip("/"), str(ts.child_frame_id).lstrip("/")
+            pose = _transform(ts.transform)
+            if child in self.edges:
+                old_parent, old = self.edges[child]
+                moved = _pose_difference(old, pose)
+                if old_parent != parent or moved[0] > TF_STILL[0] or moved[1] > TF_STILL[1]:
+                    raise UserError(f"{at}: transform {parent} -> {child} changes within the bag (by "
+                                    f"{moved[0] * 1e3:.1f} mm, {np.rad2deg(moved[1]):.2f} deg); sslbench needs a "
+                                    f"fixed camera")
+                continue
+            self.edges[child] = (parent, pose)
+
+    def _to_root(self, frame: str) -> tuple[str, np.ndarray]:
+        """(root frame, pose of ``frame`` in the root)."""
+        pose, seen = np.eye(4), {frame}
+        while frame in self.edges:
+            frame, up = self.edges[frame][0], self.edges[frame][1]
+            pose = up @ pose
+            if frame in seen:
+                raise UserError(f"tf: the transforms form a loop through {frame!r}")
+            seen.add(frame)
+        return frame, pose
+
+    def camera_to_world(self, camera: str, world: str | None, where: str) -> np.ndarray:
+        """The camera frame's pose in ``world`` (default: the root of the camera's tree)."""
+        if camera not in self.edges:
+            have = ", ".join(sorted(self.edges)) or "none"
+            raise UserError(f"{where}: no transform to the camera frame {camera!r} (child frames: {have})")
+        root, cam = self._to_root(camera)
+        if world is None or world == root:
+            return cam
+        world_root, w = self._to_root(world)
+        if world_root != root:
+            raise UserError(f"{where}: no transform between world frame {world!r} and camera frame {camera!r}")
+        return np.linalg.inv(w) @ cam
 
 
 def _ns(stamp) -> int:
@@ -221,12 +302,16 @@ class Ros2Bag:
         self.events: list[_Event] = []
         digest = hashlib.sha256()
         meta: dict[str, Any] = {}
-        want = {self.topics["info"], self.topics["grasp"]}
+        tree = TfTree()
+        want = {self.topics["info"], self.topics["grasp"], self.topics.get("tf")}
         for msg in self.scan.messages():
             if msg.topic not in want:
                 continue
             at = where(self.path, msg.topic, msg.log_time)
             decoded = self._decode(msg, at)
+            if msg.topic == self.topics.get("tf"):
+                tree.add(decoded, at)
+                continue
             if msg.topic == self.topics["info"]:
                 info = info or (decoded, at)
                 continue
@@ -237,7 +322,7 @@ class Ros2Bag:
                 raise UserError(f"{at}: grasp message is not JSON") from None
             if not isinstance(obj, dict) or obj.get("event", "grasp") not in ("grasp", "empty_bin", "episode_end", "meta"):
                 raise UserError(f"{at}: grasp message needs an event of grasp, empty_bin, episode_end or meta")
-            for key in ("camera_extrinsics", "bounds", "cell", "object_set", "pixel_size"):
+            for key in ("camera_extrinsics", "bounds", "cell", "object_set", "pixel_size", "world_frame"):
                 if key in obj:
                     meta[key] = obj[key]
             if obj.get("event", "grasp") == "meta":
@@ -246,16 +331,14 @@ class Ros2Bag:
             self.events.append(_Event(obj, msg.log_time, at, target, len(self.scan.lost_data)))
         if info is None:
             raise UserError(f"{self.path}: no sensor_msgs/CameraInfo message on {self.topics['info']}")
-        if "camera_extrinsics" not in meta:
-            raise UserError(f"{self.path}: no camera_extrinsics (4x4 camera-to-world) in an empty_bin or meta "
-                            f"message on {self.topics['grasp']} (see datasets/logs.md)")
+        extrinsics = self._extrinsics(meta, tree, str(info[0].header.frame_id).lstrip("/"))
         bounds = bounds if bounds is not None else meta.get("bounds")
         if bounds is None:
             raise UserError(f"{self.path}: the bag gives no workspace bounds; pass --bounds x0,x1,y0,y1,z0,z1")
         dec, at = info
         k = [float(v) for v in dec.k]
         self.camera = CameraInfo(int(dec.width), int(dec.height), k[0], k[4], k[2], k[5],
-                                 extrinsics=np.asarray(meta["camera_extrinsics"], dtype=np.float64))
+                                 extrinsics=extrinsics)
         b = np.asarray(bounds, dtype=np.float64)
         ps = float(meta.get("pixel_size") or max(b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]) / 128)
         self.meta = {"camera": self.camera.to_dict(), "cell": meta.get("cell"), "bounds": b.tolist(),
@@ -264,6 +347,26 @@ class Ros2Bag:
         self.id_prefix = f"ros2-{digest.hexdigest()[:12]}"
         self.trust_pixels = "pixel_size" in meta  # a grasp's pixel means something only at a known pixel size
         self.pass1_damage = list(self.scan.damage)
+
+    def _extrinsics(self, meta: dict, tree: TfTree, camera_frame: str) -> np.ndarray:
+        """Camera-to-world from the marker's camera_extrinsics or the tf topic (both: they must agree)."""
+        marker = None
+        if "camera_extrinsics" in meta:
+            marker = np.asarray(meta["camera_extrinsics"], dtype=np.float64)
+            if marker.shape != (4, 4) or not np.all(np.isfinite(marker)):
+                raise UserError(f"{self.path}: camera_extrinsics must be a 4x4 matrix of numbers")
+        if "tf" not in self.topics:
+            if marker is None:
+                raise UserError(f"{self.path}: no camera_extrinsics (4x4 camera-to-world) in an empty_bin or meta "
+                                f"message on {self.topics['grasp']}, and no tf topic mapped (see datasets/logs.md)")
+            return marker
+        from_tf = tree.camera_to_world(camera_frame, meta.get("world_frame"), f"{self.path}: {self.topics['tf']}")
+        if marker is not None:
+            dist, angle = _pose_difference(marker, from_tf)
+            if dist > TF_AGREE[0] or angle > TF_AGREE[1]:
+                raise UserError(f"{self.path}: camera_extrinsics and {self.topics['tf']} disagree by "
+                                f"{dist * 1e3:.1f} mm, {np.rad2deg(angle):.1f} deg; give one of them")
+        return marker if marker is not None else from_tf
 
     def expected_attempts(self) -> int | None:
         return sum(1 for e in self.events if e.obj.get("event", "grasp") == "grasp")
