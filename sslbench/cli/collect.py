@@ -27,6 +27,9 @@ def collect(
     noise: bool = typer.Option(False, "--noise", help="Depth noise and missing depth, like a stereo camera."),
     ground_truth: bool = typer.Option(None, "--gt/--no-gt",
                                       help="Store approximate ground-truth Q/action maps (default: offline only)."),
+    robot: str = typer.Option("floating", "--robot",
+                              help="floating: a free suction cup; panda: a Franka Panda beside the bin must reach "
+                                   "each grasp by IK first (unreachable grasps are failures)."),
 ) -> None:
     """Simulate suction bin picking and build a dataset; resumable (rerun to continue to --attempts).
 
@@ -51,7 +54,7 @@ def collect(
     cfg = validate(CollectConfig, {"out": out, "attempts": attempts, "scene_set": scene_set, "objects": objects,
                                    "policy": policy, "epsilon": epsilon, "resolution": resolution, "seed": seed,
                                    "workers": workers, "logs": logs, "noise": noise, "ground_truth": ground_truth,
-                                   "camera_width": cam_w, "camera_height": cam_h},
+                                   "camera_width": cam_w, "camera_height": cam_h, "robot": robot},
                    where="collect")
     console = Console()
     try:

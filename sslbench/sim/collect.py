@@ -6,6 +6,8 @@ so 1 and N workers give the same dataset attempt by attempt. Workers write one l
 main process ingests the logs in episode order, each as soon as it and all earlier ones are done.
 Killed or interrupted, the store keeps every ingested episode and the log folder every finished one;
 rerun with the same arguments, collection continues to ``attempts``.
+``robot="panda"`` loads a Franka Panda into each episode's cell that must reach every grasp first
+(:mod:`sslbench.sim.panda`); the default, a floating cup, collects what it always did.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from sslbench.atomic import write_json
 from sslbench.config import StrictModel
@@ -52,6 +54,7 @@ class CollectConfig(StrictModel):
     camera_height: int = Field(default=240, ge=24, le=960)
     ground_truth: bool | None = None  # None: for offline scenes only
     cell_name: str = "sim-cell"
+    robot: Literal["floating", "panda"] = "floating"  # panda: a Franka Panda must reach each grasp (sim/panda.py)
 
     @field_validator("objects")
     @classmethod
@@ -68,6 +71,12 @@ class CollectConfig(StrictModel):
             raise ValueError("must be random, heuristic or model:PATH")
         return v
 
+    @model_validator(mode="after")
+    def _panda_view(self) -> "CollectConfig":
+        if self.robot == "panda" and self.camera_height > self.camera_width:
+            raise ValueError("robot panda needs camera_height <= camera_width (taller images see the arm's base)")
+        return self
+
     def log_dir(self) -> Path:
         return self.logs if self.logs is not None else Path(str(self.out) + ".logs")
 
@@ -75,8 +84,10 @@ class CollectConfig(StrictModel):
         return self.scene_set == "offline" if self.ground_truth is None else self.ground_truth
 
     def data_settings(self) -> dict:
-        """The settings that determine the data (compared on resume)."""
-        return self.model_dump(mode="json", exclude={"out", "attempts", "workers", "logs"})
+        """The settings that determine the data (compared on resume). ``robot`` is left out when it is
+        "floating", so the settings of collections made before it existed are unchanged."""
+        exclude = {"out", "attempts", "workers", "logs"} | ({"robot"} if self.robot == "floating" else set())
+        return self.model_dump(mode="json", exclude=exclude)
 
 
 def episode_id(seed: int, index: int) -> str:
@@ -104,6 +115,7 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
     from sslbench.sim import camera as cam_mod
     from sslbench.sim import cell as cell_mod
     from sslbench.sim.groundtruth import ground_truth_maps
+    from sslbench.sim.panda import load_panda
     from sslbench.sim.policies import make_policy
     from sslbench.sim.suction import attempt
 
@@ -128,6 +140,7 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
     cell = cell_mod.make_cell()
     outcomes: list[dict] = []
     try:
+        robot = load_panda(cell.client, cell.bin_id) if cfg.robot == "panda" else None  # once per cell, at home
         source = {"kind": "simulation", "generator": {"name": "sslbench.sim", **cfg.data_settings()}}
         specs = cell_mod.sample_scene(cfg.scene_set, cell_mod.parse_object_count(cfg.objects), scene_rng)
         with GraspLogger(tmp_path, camera=cam, cell=cfg.cell_name, source=source,
@@ -146,7 +159,7 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
                 target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point
-                pick = attempt(cell, target, np.asarray(choice.euler, dtype=np.float64), cfg.suction)
+                pick = attempt(cell, target, np.asarray(choice.euler, dtype=np.float64), cfg.suction, robot)
                 extras = {"object": pick.object_name, "reason": pick.reason, "policy": cfg.policy,
                           "score": None if np.isnan(choice.score) else round(float(choice.score), 6),
                           "explored": bool(choice.explored), "objects_left": len(cell.objects),

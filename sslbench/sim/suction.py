@@ -15,6 +15,10 @@ by ``lift_height``, then holds it for ``hold_time``. The seal breaks when the pu
 ``max_force`` or the peel torque exceeds ``max_torque`` (a heavy object held off-centre, an object
 pinned under others) or the contact drifts by more than ``drift_tol``. The attempt succeeds only when
 the object is still held at lift height after the hold; a successful pick removes the object.
+
+With a robot arm (``attempt(..., robot=Panda)``, :mod:`sslbench.sim.panda`) the attempt first asks the
+arm whether it can reach the grasp; a grasp it cannot reach fails ("unreachable" or "arm_collision")
+without a seal test, and a reachable one continues exactly as the floating cup does.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import pybullet as p
 from sslbench.config import StrictModel
 from sslbench.geometry import euler_to_matrix
 from sslbench.sim.cell import TIME_STEP, Cell, remove_object, settle
+from sslbench.sim.panda import REACH_REASONS, Panda
 
 RIM_RAYS = 8
 STANDOFF = 0.25  # m: where the cup starts, back along the approach direction
@@ -36,6 +41,8 @@ RAY_BATCH = 8192  # rays per rayTestBatch call (pybullet silently drops rays bey
 # reasons, in the order the rule checks them
 OK, MISS, FIXED, STEEP, EDGE, NOT_FLAT = 0, 1, 2, 3, 4, 5
 REASONS = ("sealed", "miss", "fixed_body", "steep", "edge", "not_flat")
+#: every ``Pick.reason``: the seal test's, the lift's ("seal_broke", "dropped") and the arm's (Panda mode)
+PICK_REASONS = (*REASONS, "seal_broke", "dropped", *REACH_REASONS)
 
 
 class SuctionConfig(StrictModel):
@@ -127,14 +134,19 @@ class Pick:
     """The outcome of one suction attempt."""
 
     success: bool
-    reason: str  # "sealed" and success, or why the seal failed or broke ("dropped", "seal_broke")
+    reason: str  # "sealed" and success, or why it failed: one of PICK_REASONS
     body: int  # the object touched, -1 if none
     object_name: str
     contact: np.ndarray  # (3,) world contact point (the target point on a miss)
 
 
-def attempt(cell: Cell, point: np.ndarray, euler: np.ndarray, cfg: SuctionConfig) -> Pick:
-    """Approach, seal, lift, hold; a successful pick removes the object and lets the rest settle."""
+def attempt(cell: Cell, point: np.ndarray, euler: np.ndarray, cfg: SuctionConfig, robot: Panda | None = None) -> Pick:
+    """Approach, seal, lift, hold; a successful pick removes the object and lets the rest settle. With a
+    ``robot``, a grasp it cannot reach fails first (body -1, contact = ``point``) and changes nothing."""
+    if robot is not None:
+        reach = robot.reach(point, euler)
+        if not reach.ok:
+            return Pick(False, reach.reason, -1, "", np.asarray(point, dtype=np.float64))
     seal = seal_test(cell, point[None], euler[None], cfg)
     body = int(seal.body[0])
     name = cell.objects[body].name if body in cell.objects else ""
