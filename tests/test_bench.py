@@ -3,25 +3,11 @@
 from __future__ import annotations
 
 import json
-import sys
 
 import pytest
 import torch
 
-from sslbench.cli import main
-
 FIELDS = {"name", "value", "unit", "target", "ok", "detail"}
-
-
-def run(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["sslbench", *args])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def check_figures(code: int, out: str) -> dict:
@@ -34,10 +20,10 @@ def check_figures(code: int, out: str) -> dict:
     return figures
 
 
-def test_ssl_quick_json(monkeypatch, capsys):
+def test_ssl_quick_json(cli):
     torch.set_num_threads(2)
     try:
-        code, out, _ = run(monkeypatch, capsys, "bench", "--quick", "--only", "ssl", "--json")
+        code, out, _ = cli("bench", "--quick", "--only", "ssl", "--json")
         assert torch.get_num_threads() == 2  # the one-thread measurement gives the thread count back
     finally:
         torch.set_num_threads(1)
@@ -49,16 +35,16 @@ def test_ssl_quick_json(monkeypatch, capsys):
     assert "1 thread(s)" in ratio["detail"] and "two forward-backward passes" in ratio["detail"]
 
 
-def test_unknown_stage_is_one_line(monkeypatch, capsys):
-    code, out, err = run(monkeypatch, capsys, "bench", "--only", "gpu")
+def test_unknown_stage_is_one_line(cli):
+    code, out, err = cli("bench", "--only", "gpu")
     assert code == 2 and out == ""
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "'gpu'" in lines[0] and "ssl" in lines[0]
 
 
 @pytest.mark.slow
-def test_whole_quick_bench(monkeypatch, capsys):
-    code, out, _ = run(monkeypatch, capsys, "bench", "--quick", "--json")
+def test_whole_quick_bench(cli):
+    code, out, _ = cli("bench", "--quick", "--json")
     figures = check_figures(code, out)
     stages = {name.split(".")[0] for name in figures}
     assert stages == {"dataset", "ingest", "sim", "train", "ssl", "runner"}

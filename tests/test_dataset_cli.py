@@ -3,23 +3,10 @@
 from __future__ import annotations
 
 import json
-import sys
 
 import pytest
 
-from sslbench.cli import main
 from sslbench.dataset import DatasetStore
-
-
-def run(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["sslbench", *args])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -30,26 +17,26 @@ def data(tmp_path_factory):
                                   resolution=20, seed=0)
 
 
-def test_split_info_validate_show_export_import(data, tmp_path, monkeypatch, capsys):
-    code, out, _ = run(monkeypatch, capsys, "dataset", "split", str(data), "--train", "8", "--eval", "8",
+def test_split_info_validate_show_export_import(data, tmp_path, cli):
+    code, out, _ = cli("dataset", "split", str(data), "--train", "8", "--eval", "8",
                        "--negatives", "3")
     assert code == 0 and "train 8, eval 8 (+24 negatives)" in out
-    code, out, _ = run(monkeypatch, capsys, "dataset", "info", str(data), "--json")
+    code, out, _ = cli("dataset", "info", str(data), "--json")
     info = json.loads(out)
     assert code == 0 and {"attempts", "episodes", "successes", "resolution", "splits", "schema_version"} <= set(info)
     assert info["attempts"] == 20 and info["resolution"] == [20, 20] and info["splits"]["eval"]["size"] == 8
-    code, out, _ = run(monkeypatch, capsys, "dataset", "info", str(data))
+    code, out, _ = cli("dataset", "info", str(data))
     assert code == 0 and "attempts" in out and "schema version" in out
-    code, out, _ = run(monkeypatch, capsys, "dataset", "validate", str(data))
+    code, out, _ = cli("dataset", "validate", str(data))
     assert code == 0 and "valid" in out and "splits disjoint" in out
     index = int(DatasetStore.open(data).split_arrays("eval")["indices"][0])
     png = tmp_path / "a.png"
-    code, out, _ = run(monkeypatch, capsys, "dataset", "show", str(data), "--index", str(index), "--out", str(png))
+    code, out, _ = cli("dataset", "show", str(data), "--index", str(index), "--out", str(png))
     assert code == 0 and "3 negatives" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     h5 = tmp_path / "ds.h5"
-    code, _, _ = run(monkeypatch, capsys, "dataset", "export", str(data), "--format", "hdf5", "--out", str(h5))
+    code, _, _ = cli("dataset", "export", str(data), "--format", "hdf5", "--out", str(h5))
     assert code == 0 and h5.exists()
-    code, _, _ = run(monkeypatch, capsys, "dataset", "import", str(h5), "--out", str(tmp_path / "back"))
+    code, _, _ = cli("dataset", "import", str(h5), "--out", str(tmp_path / "back"))
     assert code == 0 and DatasetStore.open(tmp_path / "back").fingerprint() == DatasetStore.open(data).fingerprint()
 
 
@@ -61,9 +48,9 @@ def test_split_info_validate_show_export_import(data, tmp_path, monkeypatch, cap
     (["export", "{data}", "--format", "csv", "--out", "{tmp}/x.csv"], "--format 'csv' is not supported"),
     (["import", "{tmp}/missing.h5", "--out", "{tmp}/new"], "no such file"),
 ])
-def test_user_errors_exit_2_with_one_line(data, tmp_path, monkeypatch, capsys, args, expected):
+def test_user_errors_exit_2_with_one_line(data, tmp_path, cli, args, expected):
     args = [a.format(tmp=tmp_path, data=data) for a in args]
     before = sorted(p.name for p in tmp_path.iterdir())
-    code, out, err = run(monkeypatch, capsys, "dataset", *args)
+    code, out, err = cli("dataset", *args)
     assert code == 2 and expected in err and err.count("\n") == 1 and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == before
