@@ -7,7 +7,6 @@ import copy
 
 import pytest
 import torch
-import torch.nn.functional as F
 
 from sslbench.model import ConvSAC
 from sslbench.train import step as step_mod
@@ -128,16 +127,7 @@ def test_heads_on_pixel_columns_equal_1x1_convolutions():
     s = torch.rand(2, 7, 9, 11)
     emb = net.encode(s)
     enc = net.encoder
-    x = enc.normalize(s)
-    skips = []
-    for i, block in enumerate(enc.down):
-        if i > 0:
-            x = F.max_pool2d(x, 2, ceil_mode=True)
-        x = block(x)
-        skips.append(x)
-    for block, skip in zip(enc.up, reversed(skips[:-1])):
-        x = block(torch.cat([F.interpolate(x, size=skip.shape[-2:], mode="nearest"), skip], dim=1))
-    assert torch.allclose(emb, enc.out(x), atol=1e-6)
+    assert torch.allclose(emb, enc.out(enc.features(s)), atol=1e-6)
     mean, log_std = net.actor(emb)
     ref_mean, ref_log_std = net.actor_head(emb).chunk(2, dim=1)
     assert torch.allclose(mean, ref_mean, atol=1e-6)

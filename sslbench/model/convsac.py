@@ -68,7 +68,8 @@ class PixelEncoder(nn.Module):
         rgb, normals, height = s[:, 0:3], s[:, 3:6], s[:, 6:7]
         return torch.cat([rgb * 2.0 - 1.0, normals, height * self.height_scale], dim=1)
 
-    def forward(self, s: Tensor) -> Tensor:
+    def features(self, s: Tensor) -> Tensor:
+        """The U-Net trunk: (B, widths[0], H, W) maps before the 1x1 layer to ``embed_dim``."""
         x = self.normalize(s)
         skips = []
         for i, block in enumerate(self.down):
@@ -79,6 +80,10 @@ class PixelEncoder(nn.Module):
         for block, skip in zip(self.up, reversed(skips[:-1])):
             x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
             x = block(torch.cat([x, skip], dim=1))
+        return x
+
+    def forward(self, s: Tensor) -> Tensor:
+        x = self.features(s)
         b, _, h, w = x.shape
         return to_maps(pointwise(self.out, to_columns(x)), b, h, w)
 
