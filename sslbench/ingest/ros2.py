@@ -283,18 +283,19 @@ class Ros2Bag:
             raise UserError(f"{at}: message does not decode as {msg.schema_name} ({type(exc).__name__})") from None
 
     def _frame_array(self, decoded, role: str, at: str) -> np.ndarray:
-        if hasattr(decoded, "format"):  # sensor_msgs/CompressedImage
+        if hasattr(decoded, "format"):  # sensor_msgs/CompressedImage: the size is known once decoded
             arr = decode_ros_compressed(bytes(decoded.data), str(decoded.format), role, at)
-            h, w = arr.shape[:2]
-        else:
-            w, h = int(decoded.width), int(decoded.height)
+            self._check_size(arr.shape[1], arr.shape[0], at)
+            return arr
+        w, h = int(decoded.width), int(decoded.height)
+        self._check_size(w, h, at)
+        return image_from_buffer(bytes(decoded.data), w, h, int(decoded.step), str(decoded.encoding), role, at,
+                                 bigendian=bool(decoded.is_bigendian))
+
+    def _check_size(self, w: int, h: int, at: str) -> None:
         if (w, h) != (self.camera.width, self.camera.height):
             raise UserError(f"{at}: frame size {w}x{h} disagrees with the intrinsics "
                             f"({self.camera.width}x{self.camera.height})")
-        if hasattr(decoded, "format"):
-            return arr
-        return image_from_buffer(bytes(decoded.data), w, h, int(decoded.step), str(decoded.encoding), role, at,
-                                 bigendian=bool(decoded.is_bigendian))
 
     # -- pass 1: camera info and the grasp topic ------------------------------------------------
     def _read_grasps(self, bounds) -> None:
