@@ -43,7 +43,8 @@ import numpy as np
 
 from sslbench.errors import UserError
 from sslbench.ingest.mcapscan import McapScan, ScannedMessage
-from sslbench.ingest.reader import Dropped, Frame, RawAttempt, RawEpisode, image_from_buffer, where
+from sslbench.ingest.reader import (Dropped, Frame, RawAttempt, RawEpisode, decode_compressed, image_from_buffer,
+                                     where)
 from sslbench.logger import CameraInfo
 
 ROLES = ("color", "depth", "info", "grasp")
@@ -110,8 +111,6 @@ def decode_ros_compressed(buf: bytes, fmt: str, role: str, at: str) -> np.ndarra
     ``fmt`` is image_transport's format string, e.g. ``"bgr8; jpeg compressed bgr8"``, ``"png"`` or
     ``"16UC1; compressedDepth png"`` (see the module docstring for depth)."""
     import cv2
-
-    from sslbench.ingest.reader import decode_compressed
 
     low = fmt.lower()
     if role == "color":
