@@ -153,8 +153,7 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
     def on_attempt(obs, choice, pick) -> None:
         buffer.add(state_from_arrays(obs.color, obs.height, obs.normals)[0], choice.pixel, choice.euler,
                    1.0 if pick.success else 0.0)
-        per_bin["explored"] += bool(choice.explored)
-        policy.record(choice.pixel, bool(pick.success))
+        per_bin["explored"] += bool(choice.explored)  # the taboo is updated by the episode loop (record)
         for _ in range(cfg.train_steps_per_attempt):
             stats = train_step(learner, buffer.sample(bsz, sample_gen), step_gen)
             per_bin["sums"] += torch.stack([stats[k] for k in LOSS_KEYS])
@@ -169,7 +168,6 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
             t0 = time.perf_counter()
             per_bin.update(sums=torch.zeros(len(LOSS_KEYS), device=device), steps=0, explored=0,
                            nonfinite=torch.zeros((), dtype=torch.bool, device=device))
-            policy.reset()
             summary = run_bin(ccfg, index, cfg.max_attempts_per_bin, policy, on_attempt)
             snap = metrics.add_bin(summary["attempts"], summary["successes"], bool(summary["cleared"]))
             steps = per_bin["steps"]

@@ -110,26 +110,72 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
 
     ``on_attempt(obs, choice, pick)``, when given, is called after each attempt is logged (online
     learning trains there, between grasps)."""
-    from sslbench.geometry import pixel_to_world
     from sslbench.logger import GraspLogger
+    from sslbench.sim import cell as cell_mod
+
+    t0 = time.perf_counter()
+    log_path, summary_path = log_paths(cfg.log_dir(), index)
+    tmp_path = log_path.with_name(log_path.name + ".part")
+    tmp_path.unlink(missing_ok=True)
+    source = {"kind": "simulation", "generator": {"name": "sslbench.sim", **cfg.data_settings()}}
+    bounds = cell_mod.bin_bounds()
+
+    def open_log(cam):
+        return GraspLogger(tmp_path, camera=cam, cell=cfg.cell_name, source=source,
+                           object_set=[s.name for s in cell_mod.OBJECT_SETS[cfg.scene_set]], bounds=bounds,
+                           pixel_size=cell_mod.pixel_size(cfg.resolution),
+                           noise=cfg.noise_model.model_dump() if cfg.noise else None)
+
+    episode = play_episode(cfg, index, cap, policy or make_policy_for(cfg), open_log=open_log,
+                           on_attempt=on_attempt, with_gt=cfg.with_gt())
+    os.replace(tmp_path, log_path)
+    summary = {**episode.summary(index, cfg.seed, cap), "wall_time_s": round(time.perf_counter() - t0, 4)}
+    write_json(summary_path, summary)
+    return summary
+
+
+def make_policy_for(cfg: CollectConfig):
+    from sslbench.sim.policies import make_policy
+
+    return make_policy(cfg.policy, cfg.epsilon)
+
+
+class EpisodeOutcome:
+    """What one simulated episode did: per attempt ``{"success", "reason", "pixel"}``, whether the bin was
+    cleared, and how many objects it started with."""
+
+    def __init__(self, outcomes: list[dict], cleared: bool, objects: int):
+        self.outcomes, self.cleared, self.objects = outcomes, cleared, objects
+
+    def summary(self, index: int, seed: int, cap: int) -> dict:
+        return {"index": index, "episode_id": episode_id(seed, index), "cap": cap,
+                "attempts": len(self.outcomes), "successes": sum(o["success"] for o in self.outcomes),
+                "cleared": self.cleared, "objects": self.objects,
+                "reasons": dict(Counter(o["reason"] for o in self.outcomes))}
+
+
+def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None, on_attempt=None,
+                 with_gt: bool = False) -> EpisodeOutcome:
+    """The episode loop shared by collection (``open_log(camera)`` gives the GraspLogger every frame and
+    attempt goes to) and closed-loop evaluation (no log). The scene, the policy's draws and the depth noise
+    come from ``(cfg.seed, index)`` alone, in the same order with or without a log, so an evaluation
+    replays exactly the bins a collection with the same settings would log. ``policy.reset()`` /
+    ``policy.record(pixel, success)`` are called when the policy has them (the failure taboo)."""
+    from contextlib import nullcontext
+
+    from sslbench.geometry import pixel_to_world
     from sslbench.sim import camera as cam_mod
     from sslbench.sim import cell as cell_mod
     from sslbench.sim.groundtruth import ground_truth_maps
     from sslbench.sim.panda import load_panda
-    from sslbench.sim.policies import make_policy
     from sslbench.sim.suction import attempt
 
-    t0 = time.perf_counter()
     rng = episode_rng(cfg.seed, index)
     scene_rng, policy_rng, noise_rng = rng.spawn(3)
-    policy = policy or make_policy(cfg.policy, cfg.epsilon)
     bounds = cell_mod.bin_bounds()
     pixel_size = cell_mod.pixel_size(cfg.resolution)
     shape = (cfg.resolution, cfg.resolution)
     cam = cam_mod.make_camera(cfg.camera_width, cfg.camera_height)
-    log_path, summary_path = log_paths(cfg.log_dir(), index)
-    tmp_path = log_path.with_name(log_path.name + ".part")
-    tmp_path.unlink(missing_ok=True)
 
     def frame():
         color, depth = cam_mod.render(cell.client, cam)
@@ -137,50 +183,48 @@ def run_episode(cfg: CollectConfig, index: int, cap: int, policy=None, on_attemp
             depth = cam_mod.add_depth_noise(depth, cfg.noise_model, noise_rng)
         return color, depth
 
+    if hasattr(policy, "reset"):
+        policy.reset()
     cell = cell_mod.make_cell()
     outcomes: list[dict] = []
     try:
         robot = load_panda(cell.client, cell.bin_id) if cfg.robot == "panda" else None  # once per cell, at home
-        source = {"kind": "simulation", "generator": {"name": "sslbench.sim", **cfg.data_settings()}}
         specs = cell_mod.sample_scene(cfg.scene_set, cell_mod.parse_object_count(cfg.objects), scene_rng)
-        with GraspLogger(tmp_path, camera=cam, cell=cfg.cell_name, source=source,
-                         object_set=[s.name for s in cell_mod.OBJECT_SETS[cfg.scene_set]], bounds=bounds,
-                         pixel_size=pixel_size, noise=cfg.noise_model.model_dump() if cfg.noise else None) as log:
+        with (open_log(cam) if open_log is not None else nullcontext()) as log:
             empty_color, empty_depth = frame()
-            scene_seed = int(np.random.SeedSequence([int(cfg.seed) & 0xFFFFFFFF, index]).generate_state(1)[0])
-            log.begin_episode(empty_color, empty_depth, episode_id=episode_id(cfg.seed, index), scene_seed=scene_seed)
+            if log is not None:
+                scene_seed = int(np.random.SeedSequence([int(cfg.seed) & 0xFFFFFFFF, index]).generate_state(1)[0])
+                log.begin_episode(empty_color, empty_depth, episode_id=episode_id(cfg.seed, index),
+                                  scene_seed=scene_seed)
             cell_mod.drop_objects(cell, specs, scene_rng)
             for k in range(cap):
                 if not cell.objects:
                     break
                 color, depth = frame()
                 obs = observe(color, depth, cam, bounds, pixel_size)
-                gt = ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction) if cfg.with_gt() else (None, None)
+                gt = ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction) if with_gt else (None, None)
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
                 target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point
                 pick = attempt(cell, target, np.asarray(choice.euler, dtype=np.float64), cfg.suction, robot)
-                extras = {"object": pick.object_name, "reason": pick.reason, "policy": cfg.policy,
-                          "score": None if np.isnan(choice.score) else round(float(choice.score), 6),
-                          "explored": bool(choice.explored), "objects_left": len(cell.objects),
-                          "contact": [round(float(v), 6) for v in pick.contact]}
-                log.attempt(color, depth, target, choice.euler, pick.success, pixel=choice.pixel,
-                            gt_q=gt[0], gt_action=gt[1], **extras)
-                outcomes.append({"success": bool(pick.success), "reason": pick.reason})
+                if log is not None:
+                    extras = {"object": pick.object_name, "reason": pick.reason, "policy": cfg.policy,
+                              "score": None if np.isnan(choice.score) else round(float(choice.score), 6),
+                              "explored": bool(choice.explored), "objects_left": len(cell.objects),
+                              "contact": [round(float(v), 6) for v in pick.contact]}
+                    log.attempt(color, depth, target, choice.euler, pick.success, pixel=choice.pixel,
+                                gt_q=gt[0], gt_action=gt[1], **extras)
+                outcomes.append({"success": bool(pick.success), "reason": pick.reason, "pixel": choice.pixel})
+                if hasattr(policy, "record"):
+                    policy.record(choice.pixel, bool(pick.success))
                 if on_attempt is not None:
                     on_attempt(obs, choice, pick)
-            log.end_episode()
+            if log is not None:
+                log.end_episode()
         cleared = not cell.objects
     finally:
         cell.close()
-    os.replace(tmp_path, log_path)
-    summary = {"index": index, "episode_id": episode_id(cfg.seed, index), "cap": cap,
-               "attempts": len(outcomes), "successes": sum(o["success"] for o in outcomes),
-               "cleared": cleared, "objects": len(specs),
-               "reasons": dict(Counter(o["reason"] for o in outcomes)),
-               "wall_time_s": round(time.perf_counter() - t0, 4)}
-    write_json(summary_path, summary)
-    return summary
+    return EpisodeOutcome(outcomes, cleared, len(specs))
 
 
 def observe(color: np.ndarray, depth: np.ndarray, cam, bounds: np.ndarray, pixel_size: float):
