@@ -23,7 +23,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-STAGES = ("dataset", "ingest", "collect", "train", "ablate", "report", "online", "bench")
+STAGES = ("dataset", "ingest", "collect", "train", "evaluate", "ablate", "report", "online", "bench")
 
 
 def _version(value: bool) -> None:

@@ -198,6 +198,21 @@ class ConvSAC(nn.Module):
         return self.critic(emb, a), a
 
 
+def cup_axis(euler: Tensor) -> Tensor:
+    """The cup axis ``R(euler) @ (0, 0, 1)`` (pointing back from the surface; the cup travels along its
+    negative) of Euler maps ``(B, 3, ...)`` -> ``(B, 3, ...)``; the third column of
+    :func:`sslbench.geometry.euler_to_matrix`. A head-on action's axis is the surface normal."""
+    r, p, y = euler[:, 0], euler[:, 1], euler[:, 2]
+    cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
+    return torch.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], dim=1)
+
+
+def approach_angle_deg(a: Tensor, b: Tensor) -> Tensor:
+    """Angle in degrees between the cup axes of Euler maps ``a`` and ``b`` (B, 3, ...) -> (B, ...)."""
+    cos = (cup_axis(a) * cup_axis(b)).sum(dim=1)
+    return torch.rad2deg(torch.acos(cos.clamp(-1.0, 1.0)))
+
+
 def at_pixels(maps: Tensor, pixels: Tensor) -> Tensor:
     """Pick per-sample pixels from maps (B, C, H, W) at ``pixels`` (B, 2) (row, col) -> (B, C, 1, 1)."""
     b = torch.arange(maps.shape[0], device=maps.device)
