@@ -60,6 +60,18 @@ class PseudoLabeler:
         return valid & (confidence(q) >= thr)
 
     @torch.no_grad()
+    def above_lower_bound(self, q: Tensor, valid: Tensor) -> Tensor | None:
+        """The fraction of ``valid`` pixels whose adaptive threshold (for their predicted class, before the
+        lower bound) exceeds ``tau_lb`` now: a 0-d tensor, or None where no lower bound applies (no
+        ``tau_lb``, or FixMatch's constant threshold). Where it stays 0 the curriculum never acts: the run
+        thresholds at ``tau_lb`` alone (and FlexMatch and FreeMatch with the same ``tau_lb`` coincide)."""
+        if self.cfg.tau_lb is None or self.cfg.variant == "fixmatch":
+            return None
+        valid = valid.bool()
+        above = pixel_thresholds(self.thresholder.class_thresholds(), q.detach()) > float(self.cfg.tau_lb)
+        return (above & valid).sum() / valid.sum().clamp_min(1)
+
+    @torch.no_grad()
     def weights(self, mask: Tensor, conf: Tensor, valid: Tensor) -> Tensor:
         """lambda (B, H, W): 0 outside ``valid``; top-k per image; hard 1 or soft weights."""
         selected = (mask > 0.5 if mask.is_floating_point() else mask.bool()) & valid.bool()

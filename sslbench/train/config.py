@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from sslbench.config import StrictModel
+from sslbench.sim.evaluate import SimEvalConfig
 
 
 class NetworkConfig(StrictModel):
@@ -72,6 +73,16 @@ class SSLConfig(StrictModel):
         "(lambda in (0, 1]) (PseudoLabeler's soft_normalization; docs/method.md)")
 
 
+class EvaluationConfig(StrictModel):
+    """What a run measures besides the eval MSE (docs/learning.md says why each one)."""
+
+    val_split: str | None = Field(None, description="a split carved from the training side (sslbench dataset split "
+                                  "--val N): val_mse per epoch, to choose an epoch without looking at eval")
+    dense: bool = Field(True, description="dense ground-truth figures at the end, where the eval split has gt_q")
+    sim: SimEvalConfig | None = Field(None, description="closed-loop greedy success in the simulator at the end "
+                                      "(resolution None: the dataset's)")
+
+
 class TrainConfig(StrictModel):
     """Everything one run needs; written fully resolved to ``RUN_DIR/config.json``."""
 
@@ -88,6 +99,7 @@ class TrainConfig(StrictModel):
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
     ssl: SSLConfig = Field(default_factory=SSLConfig)
+    evaluation: EvaluationConfig = Field(default_factory=EvaluationConfig)
 
     @model_validator(mode="after")
     def _check(self) -> "TrainConfig":

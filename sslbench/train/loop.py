@@ -83,8 +83,12 @@ def _numeric_changes(ckpt: dict, resolved: dict, epoch: int) -> list[dict]:
             for k in NUMERIC_CHANGES if k in old and old.get(k) != resolved.get(k)]
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
-    """Train, evaluate each epoch, checkpoint; resume when ``out_dir`` holds a checkpoint. Returns result.json."""
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, cache_dir: str | Path | None = None) -> dict:
+    """Train, evaluate each epoch, checkpoint; resume when ``out_dir`` holds a checkpoint. Returns result.json.
+
+    At the end of an ``ok`` run the final EMA network gets the dense ground-truth figures (where the eval
+    split has ``gt_q``) and, with ``evaluation.sim``, its closed-loop success in the simulator (the
+    baselines' rates cached in ``cache_dir`` when given: every run of a grid plays the same bins)."""
     from sslbench.dataset import load_split
     from sslbench.model.checkpoint import FORMAT, FORMAT_VERSION, build_model, read_checkpoint
     from sslbench.model.convsac import ConvSAC
@@ -108,6 +112,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         cfg = cfg.model_copy(update={"network": init_net})
     train_split = load_split(cfg.data, cfg.train_split, size=cfg.train_size)
     eval_split = load_split(cfg.data, cfg.eval_split)
+    val_split = load_split(cfg.data, cfg.evaluation.val_split) if cfg.evaluation.val_split else None
     n = int(train_split.states.shape[0])
     if n == 0:
         raise UserError(f"{cfg.data}: split {cfg.train_split!r} is empty")
@@ -128,7 +133,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     image_shape = tuple(int(v) for v in train_split.states.shape[-2:])
     learner = Learner.create(cfg, net, image_shape, n)
 
-    state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0, "resumed_with_changes": []}
+    state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0, "resumed_with_changes": [], "final": {}}
     ckpt_path = out / CHECKPOINT
     if ckpt_path.exists():
         ckpt = read_checkpoint(ckpt_path, device)
@@ -139,9 +144,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
         # before its first checkpoint cannot hide a change): the numbers may differ from here on
         state["resumed_with_changes"] = [*state["resumed_with_changes"],
                                          *_numeric_changes(ckpt, resolved, state["epoch"])]
-    from sslbench.train.evaluate import constant_predictor_mse
+    from sslbench.train.evaluate import constant_mse, constant_predictor_mse
 
     baseline, best_constant = constant_predictor_mse(train_split.rewards, eval_split)
+    constants = constant_mse(float(train_split.rewards.float().mean()), eval_split)
 
     def result(status: str, diverged_epoch: int | None = None, reason: str | None = None) -> dict:
         last = state["history"][-1] if state["history"] else {}
@@ -155,15 +161,22 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
             "pseudo_label_fraction_last": fr[-1] if ssl and fr else None,
             "train_size": n, "wall_time_s": state["wall_time_s"], "device": str(device),
             "constant_predictor_mse": baseline, "best_constant_mse": best_constant, "variant": cfg.ssl.variant,
+            "constant_mse_attempts": constants["constant_mse_attempts"],
+            "constant_mse_negatives": constants["constant_mse_negatives"],
+            "val_mse": last.get("val_mse"),
             "resumed_with_changes": list(state["resumed_with_changes"]),
+            **state["final"],
         }
 
     write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
     try:
-        outcome = _epochs(cfg, learner, train_split, eval_split, device, state, out, progress,
-                          lambda: {"format": FORMAT, "format_version": FORMAT_VERSION,
-                                   "network": cfg.network.model_dump(mode="json"),
-                                   **learner.state_dict(), **state, "config": resolved})
+        payload = lambda: {"format": FORMAT, "format_version": FORMAT_VERSION,  # noqa: E731
+                           "network": cfg.network.model_dump(mode="json"), "resolution": list(image_shape),
+                           **learner.state_dict(), **state, "config": resolved}
+        outcome = _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out, progress, payload)
+        if outcome[0] == "ok" and not state["final"]:
+            state["final"] = final_evaluation(cfg, learner.ema, eval_split, device, image_shape, cache_dir)
+            write_bytes(out / CHECKPOINT, _save_bytes(payload()))
     except (KeyboardInterrupt, UserError):
         raise
     except Exception as exc:  # the run failed: record why, keep the last checkpoint for a retry
@@ -175,7 +188,36 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True) -> dict:
     return res
 
 
-def _epochs(cfg, learner, train_split, eval_split, device, state, out, progress, payload):
+FINAL_KEYS = ("dense_gt_mse", "dense_gt_constant_mse", "dense_gt_mse_policy", "dense_gt_constant_mse_policy",
+              "actor_angle_deg_median", "actor_outside_cone", "argmax_graspable", "sim_success_rate",
+              "sim_heuristic_success_rate", "sim_random_success_rate", "sim_attempts", "sim_bins_cleared")
+
+
+def final_evaluation(cfg: TrainConfig, net, eval_split, device, image_shape, cache_dir) -> dict:
+    """The figures measured once, on the final EMA network: dense ground truth (None where the eval split
+    has no ``gt_q``) and closed-loop success (None without ``evaluation.sim``); keys :data:`FINAL_KEYS`."""
+    from sslbench.train.evaluate import dense_gt_metrics
+
+    out: dict[str, Any] = dict.fromkeys(FINAL_KEYS)
+    if cfg.evaluation.dense:
+        dense = dense_gt_metrics(net, eval_split, device)
+        if dense is not None:
+            out.update({k: v for k, v in dense.items() if k in out})
+    sim_cfg = cfg.evaluation.sim
+    if sim_cfg is not None:
+        from sslbench.model.checkpoint import Policy
+        from sslbench.sim.evaluate import evaluate_model
+
+        if sim_cfg.resolution is None:
+            sim_cfg = sim_cfg.model_copy(update={"resolution": int(image_shape[0])})
+        sim = evaluate_model(Policy(net, device), sim_cfg, cache_dir=cache_dir)
+        out.update(sim_success_rate=sim["success_rate"], sim_heuristic_success_rate=sim["heuristic_success_rate"],
+                   sim_random_success_rate=sim["random_success_rate"], sim_attempts=sim["attempts"],
+                   sim_bins_cleared=sim["bins_cleared"], sim=sim)
+    return out
+
+
+def _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out, progress, payload):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from sslbench.train.evaluate import evaluate
@@ -187,6 +229,7 @@ def _epochs(cfg, learner, train_split, eval_split, device, state, out, progress,
     rewards = train_split.rewards.float().to(device)
     n, bsz = states.shape[0], cfg.optim.batch_size
     steps = math.ceil(n / bsz)
+    has_lb = cfg.ssl.variant in ("flexmatch", "freematch") and cfg.ssl.tau_lb is not None  # above_lower_bound's rule
     learner.net.train()
     columns = [TextColumn("[bold]train[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
@@ -197,21 +240,27 @@ def _epochs(cfg, learner, train_split, eval_split, device, state, out, progress,
             perm = torch.randperm(n, generator=torch.Generator().manual_seed(epoch_seed(cfg.seed, epoch, 0)))
             perm = perm.to(device)
             gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, epoch, 1))
-            sums = torch.zeros(len(METRIC_KEYS), device=device)
+            sums = torch.zeros(len(METRIC_KEYS) + 2, device=device)
             nonfinite = torch.zeros((), dtype=torch.bool, device=device)
             for i in range(steps):
                 idx = perm[i * bsz:(i + 1) * bsz]
                 stats = train_step(learner, Batch(states[idx], pixels[idx], actions[idx], rewards[idx], idx), gen)
-                sums += torch.stack([stats[k] for k in METRIC_KEYS])
+                above = stats.get("threshold_above_lb", sums.new_zeros(()))
+                sums += torch.stack([*(stats[k] for k in METRIC_KEYS), above, (above > 0).to(above.dtype)])
                 nonfinite |= stats["nonfinite"]
-            means = (sums / steps).tolist()  # the one sync of the epoch
+            *means, above_pixels, above_steps = (sums / steps).tolist()  # the one sync of the epoch
             if bool(nonfinite) or not all(math.isfinite(v) for v in means):
                 return ("diverged", epoch + 1, f"non-finite loss in epoch {epoch + 1}")
             ev = evaluate(learner.ema, eval_split, device)
             if not math.isfinite(ev["eval_mse"]):
                 return ("diverged", epoch + 1, f"non-finite evaluation in epoch {epoch + 1}")
+            val = evaluate(learner.ema, val_split, device) if val_split is not None else {}
             state["wall_time_s"] = state["wall_time_s"] + time.perf_counter() - t0
-            line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev, "wall_time_s": state["wall_time_s"]}
+            line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev,
+                    "val_mse": val.get("eval_mse"), "val_mse_attempts": val.get("eval_mse_attempts"),
+                    "threshold_above_lb_steps": above_steps if has_lb else None,
+                    "threshold_above_lb_pixels": above_pixels if has_lb else None,
+                    "wall_time_s": state["wall_time_s"]}
             if cfg.ssl.variant == "on":
                 line["pseudo_label_fraction"] = None
             line = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in line.items()}

@@ -172,7 +172,8 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
 
 
 def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str, Tensor]:
-    """One joint update; returns detached scalar tensors (no host sync)."""
+    """One joint update; returns detached scalar tensors (no host sync). ``threshold_above_lb`` (the
+    fraction of candidate pixels whose adaptive threshold exceeds tau_lb) only where a lower bound applies."""
     from sslbench import augment
     from sslbench.ssl import confidence, pseudo_labels
 
@@ -197,6 +198,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
                                                lab_weight, alpha, gen)
 
     critic_u = actor_u = fraction = zero
+    above_lb = None
     if use_ssl:
         # 2a. pseudo-labels from the weak view, without gradient
         with torch.no_grad():
@@ -215,6 +217,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
             candidates = valid_o & ~one_hot_pixels(batch.pixels, shape)
             mask_o = learner.labeler.select(q_o, candidates, batch.index)
             fraction = (mask_o & candidates).sum() / candidates.sum().clamp_min(1)
+            above_lb = learner.labeler.above_lower_bound(q_o, candidates)
         # 2c. original -> strong view; weights lambda
         strong = augment.strong(batch.states, batch.pixels, batch.actions, gen, cfg.augment)
         with torch.no_grad():
@@ -244,7 +247,8 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     update_ema(learner.ema, net, cfg.optim.ema_momentum)
 
     finite = torch.isfinite(critic_loss) & torch.isfinite(actor_loss)
-    return {
+    out = {} if above_lb is None else {"threshold_above_lb": above_lb.detach().to(critic_l.dtype)}
+    return {**out,
         "critic_loss": critic_l.detach(), "actor_loss": actor_l.detach(),
         "critic_loss_u": critic_u.detach(), "actor_loss_u": actor_u.detach(),
         "pseudo_label_fraction": fraction.detach().to(critic_l.dtype), "alpha": alpha,
