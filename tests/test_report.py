@@ -1,4 +1,5 @@
-"""Tests of sslbench.report: Table I in every format, findings, Spearman, Table II, provenance, the CLI."""
+"""Tests of sslbench.report: Table I in every format (CIs, marks, bold rule), findings judged by tests, Spearman,
+Table II, provenance, the CLI."""
 
 from __future__ import annotations
 
@@ -13,14 +14,8 @@ import pytest
 
 from sslbench.errors import UserError
 from sslbench.report import build_report, write_report
-from sslbench.report.paper import (
-    finding_best_ssl_beats_on,
-    finding_lower_bound,
-    finding_soft_contextual_best,
-    match,
-    paper_table1,
-    spearman,
-)
+from sslbench.report.findings import finding_best_ssl_beats_on, finding_lower_bound, finding_soft_contextual_best
+from sslbench.report.paper import match, paper_table1, spearman
 from sslbench.report.runs import CellKey, Run, cell_key, load_runs
 from sslbench.report.tables import aggregate
 
@@ -125,21 +120,30 @@ def test_markdown_table1_marks(rendered):
     md = (out / "table1.md").read_text()
     lines = {ln.split("|")[1].strip() + "|" + ln.split("|")[2].strip() + ln.split("|")[3].strip(): ln
              for ln in md.splitlines() if ln.startswith("| ") and not ln.startswith("| Method")}
-    # sample std (ddof=1) of 0.1, 0.2, 0.3 is 0.10 (ddof=0 would give 0.08); bold as the column's best
-    assert "**0.20 ± 0.10**" in lines["FL L0.9|YY"]
-    assert "ddof=1" in md
+    # mean [95% t-interval] of 0.1, 0.2, 0.3: 0.2 +- 4.303 * 0.1 / sqrt(3), clipped at 0 (an MSE)
+    full_sc = lines["FL L0.9|YY"].split("|")[5]
+    assert "0.200 [0.000, 0.448]" in full_sc and "t-interval (n < 5)" in md and "n = 3 seeds" in md
+    # the lowest Full mean is not bold: its paired test against the next best (0.25, 0.26, 0.27) is not significant
+    assert "**" not in lines["FL L0.9|YY"].split("|")[5]
+    # top-5: FL L0.9 S=N C=N (0.51) is lower than the next best on both common seeds by the same ratio: bold
+    col5 = [ln.split("|")[4] for ln in lines.values()]
+    assert sum("**" in c for c in col5) == 1 and "**0.510 [0.485, 0.535]**" in lines["FL L0.9|NN"]
+    # marks against ON 500 (paired by seed, Holm): top-5 cells are worse, L0.9 Full non-S+C better
+    assert "<sup>−</sup>" in lines["FL L0.9|NN"].split("|")[4]
+    assert "<sup>+ ≡A</sup>" in lines["FL L0.9|NN"].split("|")[5]  # better, and identical to two other cells
+    assert "<sup>" not in full_sc  # 0.1/0.2/0.3 against 0.40/0.41/0.42: not significant after Holm
+    assert "<sup>" not in lines["ON 500|"] and "<sup>" not in lines["ON 3000|"]  # no ON of its own size to beat
     # the missing seed: only 2 of 3 seeds in FL L0.9 S=Y C=N top-5
     assert "(n=2)" in lines["FL L0.9|YN"].split("|")[4]
     # the diverged seed is marked and counted; the cell is shown, not hidden
     full_05 = lines["FL L0.5|NN"].split("|")[5]
-    assert "†1/3" in full_05 and "100.00 ± 50.00" in full_05
+    assert "†1/3" in full_05 and "100 [0, 224]" in full_05
     # ON rows are labelled by their train size and hold their value in the Full column
-    assert "0.41 ± 0.01" in lines["ON 500|"].split("|")[5]
+    assert "0.410 [0.385, 0.435]" in lines["ON 500|"].split("|")[5]
     assert "ON 3000|" in lines and "FI C0.95|NN" in lines
-    # top-5 best: FL L0.9 S=N C=N (0.51); no other bold in that column
-    col5 = [ln.split("|")[4] for ln in lines.values()]
-    assert sum("**" in c for c in col5) == 1 and "**0.51 ± 0.01**" in lines["FL L0.9|NN"]
     assert summary["runs_found"] == 9 + 16 * 3 - 1 and summary["runs_incomplete"] == 1
+    deg = (out / "degenerate.md").read_text()
+    assert "| ≡A | FL L0.9, soft off, contextual off, top-k Full; FL L0.9, soft on, contextual off" in deg
 
 
 def test_report_md_has_provenance_findings_and_figures(rendered):
@@ -153,7 +157,9 @@ def test_report_md_has_provenance_findings_and_figures(rendered):
         assert (out / "figures" / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / "figures" / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-"
     assert not (out / "figures" / "fig3_left_online.png").exists()  # no online runs here
-    assert [f["status"] for f in summary["findings"]] == ["reproduced", "reproduced", "reproduced"]
+    assert (out / "figures" / "rank_stability.png").exists()
+    assert [f["status"] for f in summary["findings"]] == ["reproduced", "reproduced", "inconclusive"]
+    assert "seeds a paired test needs for 80% power" in report and "p = " in report
 
 
 def test_pseudo_label_table(rendered):
@@ -170,11 +176,16 @@ def test_csv_one_row_per_cell(rendered):
     assert len(df) == 3 + 16
     cell = df[(df.method == "flexmatch") & (df.tau_lb == 0.9) & df.soft & df.contextual & (df.topk == "full")].iloc[0]
     assert cell.n_values == 3 and cell.mse_e3_mean == pytest.approx(0.2) and cell.mse_e3_std == pytest.approx(0.1)
+    assert cell.value_mean == pytest.approx(0.2) and cell.value_ci_low == 0.0 and cell.ci_method == "t"
+    assert cell.value_ci_high == pytest.approx(0.2 + 4.302653 * 0.1 / np.sqrt(3), abs=1e-6)
     missing = df[(df.method == "flexmatch") & (df.tau_lb == 0.9) & df.soft & ~df.contextual & (df.topk == "5")].iloc[0]
     assert missing.n_values == 2 and missing.n_expected == 3
     assert df.n_diverged.sum() == 4
     runs = pd.read_csv(out / "runs.csv")
-    assert len(runs) == 56 and set(runs.status) == {"ok", "diverged"}
+    assert len(runs) == 56 and set(runs.status) == {"ok", "diverged"} and "eval_mse" in runs
+    comps = pd.read_csv(out / "comparisons.csv")
+    assert set(comps.family) == {"vs ON", "tau_lb", "soft", "contextual", "topk"}
+    assert (comps.family == "vs ON").sum() == 17 and comps.p_holm.max() <= 1.0
     comp = pd.read_csv(out / "paper_comparison.csv")
     assert len(comp) == 3 + 16  # every measured cell has a paper cell
 
@@ -182,7 +193,8 @@ def test_csv_one_row_per_cell(rendered):
 def test_latex_structure(rendered):
     _, out, _ = rendered
     tex = (out / "table1.tex").read_text()
-    for s in (r"\toprule", r"\midrule", r"\bottomrule", r"\textbf{0.20 $\pm$ 0.10}", r"$^{\dagger\,1/3}$",
+    for s in (r"\toprule", r"\midrule", r"\bottomrule", r"\textbf{0.510 [0.485, 0.535]}", r"$^{\dagger\,1/3}$",
+              r"\textsuperscript{$-$}", r"\textsuperscript{+ $\equiv$A}",
               r"\,(n=2)", r"\begin{tabular}{lccrr}"):
         assert s in tex, s
     assert all(ord(ch) < 128 for ch in tex)  # pdflatex-safe
@@ -190,6 +202,7 @@ def test_latex_structure(rendered):
     assert r"\begin{longtable}" in comp and r"\endhead" in comp and "0.06 $\\pm$ 0.01" in comp
     doc = (out / "report.tex").read_text()
     assert r"\usepackage{booktabs}" in doc and r"\input{table1}" in doc and r"\input{findings}" in doc
+    assert r"\input{main_effects}" in doc and r"\input{comparisons}" in doc
     body_rows = [ln for ln in tex.splitlines() if ln.endswith(r"\\")]
     assert all(ln.count(" & ") == 4 for ln in body_rows)
 
@@ -297,7 +310,7 @@ def test_cli_command(tmp_path):
     res = CliRunner().invoke(app, ["report", str(tmp_path / "runs"), "--format", "markdown", "--out",
                                    str(tmp_path / "o"), "--no-figures"], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
-    assert "ON 500" in res.output and "1.50 ± 0.71" in res.output and "Wrote" in res.output
+    assert "ON 500" in res.output and "1.50 [0.00, 7.85]" in res.output and "Wrote" in res.output
     assert (tmp_path / "o" / "table1.md").exists() and not (tmp_path / "o" / "table1.tex").exists()
     bad = CliRunner().invoke(app, ["report", str(tmp_path / "missing")])
     assert isinstance(bad.exception, UserError) and "does not exist" in str(bad.exception)
@@ -312,51 +325,68 @@ def _sc(soft, ctx, lb=0.9, topk=None):
     return ssl("flexmatch", 0.95, lb, soft, ctx, topk)
 
 
+NOISE = (1.0, 1.3, 0.8)  # a seed's factor, shared by every cell (runs of one seed are correlated)
+
+
+def _seeded(s, base, spread=(1.0, 1.0, 1.0), **kw):
+    """Three seeds of cell ``s``: base x the seed's shared factor x this cell's own factor."""
+    return [run_obj(s, seed, base * NOISE[seed] * spread[seed], **kw) for seed in range(3)]
+
+
 def test_finding_best_ssl_beats_on():
-    base = [run_obj(ssl(), s, 0.4e-3) for s in range(2)] + [run_obj(ssl(), s, 0.1e-3, train_size=3000) for s in range(2)]
-    good = cells_of(base + [run_obj(_sc(True, True), s, 0.3e-3) for s in range(2)])
+    base = _seeded(ssl(), 0.4e-3) + _seeded(ssl(), 0.1e-3, train_size=3000)
+    good = cells_of(base + _seeded(_sc(True, True), 0.3e-3, (1.0, 1.02, 0.99)) + _seeded(_sc(False, False), 0.5e-3))
     f = finding_best_ssl_beats_on(good)
-    assert f.status == "reproduced" and "0.30" in f.detail and "ON 500" in f.detail
-    assert "25.0% lower, more than one std" in f.detail
-    noisy = cells_of(base + [run_obj(_sc(True, True), s, v) for s, v in ((0, 0.1e-3), (1, 0.6e-3))])
-    f = finding_best_ssl_beats_on(noisy)  # 0.35 vs 0.40, but the SSL seeds spread by 0.35
-    assert f.status == "reproduced" and "within one std" in f.detail
-    bad = cells_of(base + [run_obj(_sc(True, True), s, 0.5e-3) for s in range(2)])
-    assert finding_best_ssl_beats_on(bad).status == "not reproduced"
+    assert f.status == "reproduced" and "1 of 2 SSL cells" in f.detail and "ON 500" in f.detail
+    assert "Holm" in f.test and f.p < 0.05 and f.ci.startswith("-2") and f.seeds_needed == 3
+    # the seed effect is shared, so pairing sees a consistent 25% drop that an unpaired comparison would not:
+    # the same SSL values with the seeds shuffled are inconclusive
+    shuffled = cells_of(base + [run_obj(_sc(True, True), seed, v) for seed, v in
+                                zip(range(3), (0.3e-3 * 0.8, 0.3e-3 * 1.0, 0.3e-3 * 1.3))])
+    f = finding_best_ssl_beats_on(shuffled)
+    assert f.status == "inconclusive" and f.p > 0.05 and f.seeds_needed > 3
+    bad = cells_of(base + _seeded(_sc(True, True), 0.5e-3, (1.0, 1.01, 0.98)))
+    f = finding_best_ssl_beats_on(bad)
+    assert f.status == "contradicted" and f.p < 0.05
     assert finding_best_ssl_beats_on(cells_of(base)).status == "not checked"
 
 
 def test_finding_lower_bound():
-    stable = [run_obj(_sc(a, b, lb), s, 0.1e-3) for lb in (0.7, 0.9) for a in (0, 1) for b in (0, 1) for s in range(2)]
-    diverging = [run_obj(_sc(a, b, 0.5), s, 5e-3) for a in (0, 1) for b in (0, 1) for s in range(2)]  # 50x above
+    wobble = [(1.0, 1.1, 0.9), (1.05, 0.95, 1.0), (0.97, 1.0, 1.04), (1.0, 0.92, 1.06)]
+    stable = [r for lb in (0.7, 0.9) for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
+              for r in _seeded(_sc(a, b, lb), 0.1e-3, wobble[i])]
+    diverging = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
+                 for r in _seeded(_sc(a, b, 0.5), 5e-3, wobble[3 - i])]
     f = finding_lower_bound(cells_of(stable + diverging))
-    assert f.status == "reproduced" and "4 of 4 cells diverged" in f.detail and "8 of 8 cells stable" in f.detail
-    # 0.5 stays close to 0.7/0.9: not reproduced
-    calm = [run_obj(_sc(a, b, 0.5), s, 0.2e-3) for a in (0, 1) for b in (0, 1) for s in range(2)]
-    f = finding_lower_bound(cells_of(stable + calm))
-    assert f.status == "not reproduced" and "0 of 4 cells diverged" in f.detail
-    assert "did not diverge: FL L0.5 S=N C=N, FL L0.5 S=Y C=N, FL L0.5 S=N C=Y, FL L0.5 S=Y C=Y" in f.detail
-    # a diverged seed counts even when the MSE is not far above; an unstable 0.9 cell breaks the claim
-    flagged = [run_obj(_sc(a, b, 0.5), s, 0.2e-3, status="diverged" if s == 0 else "ok")
-               for a in (0, 1) for b in (0, 1) for s in range(2)]
-    assert finding_lower_bound(cells_of(stable + flagged)).status == "reproduced"
-    broken = stable + diverging + [run_obj(_sc(0, 0, 0.9), 5, None, status="diverged")]
-    f = finding_lower_bound(cells_of(broken))
-    assert f.status == "not reproduced" and "7 of 8 cells stable" in f.detail
-    assert f.detail.endswith("not stable: FL L0.9 S=N C=N")
+    assert f.status == "reproduced" and f.p < 0.05 and "over 3 seeds" in f.test and "4 such groups" in f.test
+    assert "diverged runs: 0 of 12 at tau_lb 0.5, 0 of 24 at 0.7/0.9" in f.detail
+    # 0.5 lower than 0.7/0.9 on every seed: contradicted
+    lower = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
+             for r in _seeded(_sc(a, b, 0.5), 0.05e-3, wobble[i])]
+    assert finding_lower_bound(cells_of(stable + lower)).status == "contradicted"
+    # 0.5 the same as 0.7/0.9 up to noise: inconclusive
+    same = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
+            for r in _seeded(_sc(a, b, 0.5), 0.1e-3, wobble[(i + 1) % 4])]
+    f = finding_lower_bound(cells_of(stable + same))
+    assert f.status == "inconclusive" and f.p > 0.05
     assert finding_lower_bound(cells_of(stable)).status == "not checked"
 
 
 def test_finding_soft_contextual_best():
-    others = [run_obj(_sc(a, b), s, 0.2e-3) for a, b in ((0, 0), (1, 0), (0, 1)) for s in range(2)]
-    on = [run_obj(ssl(), s, 0.4e-3) for s in range(2)]
-    best = cells_of(on + others + [run_obj(_sc(1, 1), s, 0.1e-3) for s in range(2)])
-    assert finding_soft_contextual_best(best).status == "reproduced"
-    # top-5 values do not count: only the Full column
-    worse = cells_of(on + others + [run_obj(_sc(1, 1), s, 0.3e-3) for s in range(2)]
-                     + [run_obj(_sc(1, 1, topk=5), s, 0.01e-3) for s in range(2)])
+    others = [r for i, (a, b) in enumerate(((0, 0), (1, 0), (0, 1)))
+              for r in _seeded(_sc(a, b), 0.2e-3, ((1.0, 1.03, 0.98), (0.99, 1.0, 1.02), (1.01, 0.98, 1.0))[i])]
+    on = _seeded(ssl(), 0.4e-3, (1.0, 0.97, 1.02))
+    best = cells_of(on + others + _seeded(_sc(1, 1), 0.1e-3))
+    f = finding_soft_contextual_best(best)
+    assert f.status == "reproduced" and "intersection-union" in f.test and "4 other Full cells" in f.test
+    # top-5 values do not count: only the Full column; one other cell significantly lower: contradicted
+    worse = cells_of(on + others + _seeded(_sc(1, 1), 0.3e-3) + _seeded(_sc(1, 1, topk=5), 0.01e-3))
     f = finding_soft_contextual_best(worse)
-    assert f.status == "not reproduced" and "0.30" in f.detail and "0.20" in f.detail
+    assert f.status == "contradicted" and "Holm" in f.test and f.p < 0.05
+    # S+C lowest by mean but within the noise of the others: inconclusive, never "best" on the mean alone
+    close = cells_of(on + others + _seeded(_sc(1, 1), 0.19e-3, (1.1, 0.9, 1.05)))
+    f = finding_soft_contextual_best(close)
+    assert f.status == "inconclusive" and f.p > 0.05 and f.seeds_needed and f.seeds_needed > 3
     assert finding_soft_contextual_best(cells_of(on + others)).status == "not checked"
 
 
@@ -391,13 +421,13 @@ def test_paper_copy_and_matching():
 
 
 def make_online(root: Path, name: str, s: dict, seed: int, sr: float, bcr: float, steps=(15, 30, 45),
-                status="ok") -> None:
+                status="ok", window=1) -> None:
     d = root / name
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"data": "x", "seed": seed, "ssl": s}))
     (d / "result.json").write_text(json.dumps({"kind": "online", "status": status, "success_rate": sr,
                                                "bin_completion_rate": bcr, "attempts": steps[-1], "bins": 3,
-                                               "wall_time_s": 5.0}))
+                                               "window": window, "wall_time_s": 5.0}))
     (d / "metrics.jsonl").write_text("".join(json.dumps({
         "step": st, "trailing_success_rate": sr * (i + 1) / len(steps), "trailing_bin_completion_rate": bcr,
         "bins_done": i + 1}) + "\n" for i, st in enumerate(steps)))
@@ -405,7 +435,6 @@ def make_online(root: Path, name: str, s: dict, seed: int, sr: float, bcr: float
 
 def test_table2_bookkeeping(tmp_path):
     runs = tmp_path / "runs"
-    make_run(runs, "on-s0", ssl(), 0, 0.4e-3)  # an offline run: Table I only
     make_online(runs, "on-a", ssl(), 0, 0.80, 0.60)
     make_online(runs, "on-b", ssl(), 1, 0.85, 0.40, steps=(10, 30, 50))
     make_online(runs, "fl-a", _sc(True, True), 0, 0.90, 1.0)
@@ -416,17 +445,50 @@ def test_table2_bookkeeping(tmp_path):
     on = t2[t2.method == "on"].iloc[0]
     assert on.n_runs == 2 and on.sr_pct_mean == pytest.approx(82.5) and on.bcr_pct_mean == pytest.approx(50.0)
     assert on.sr_pct_std == pytest.approx(np.std([80, 85], ddof=1)) and on.attempts == 95
+    # t-interval with 1 df: 82.5 +- 12.706 * 3.536 / sqrt(2), clipped to [0, 100]
+    assert on.sr_pct_ci_low == pytest.approx(82.5 - 12.7062047 * 2.5) and on.sr_pct_ci_high == 100.0
     md = (out / "table2.md").read_text()
-    assert "82.5 ± 3.5" in md and "50.0 ± 14.1" in md
+    assert "82.5 [50.7, 100.0]" in md and "50.0 [0.0, 100.0]" in md
     fl_line = next(ln for ln in md.splitlines() if ln.startswith("| FL L0.9"))
-    assert "**90.0**" in fl_line and "(n=1)" in fl_line and "| 90 | 93.3 |" in fl_line  # beside the paper's
+    # the highest SR, but one seed: no paired test against the next, so no bold
+    assert "**" not in fl_line and "90.0 (n=1)" in fl_line and "| 90 | 93.3 |" in fl_line  # beside the paper's
     assert "| 82.5 | 60 |" in next(ln for ln in md.splitlines() if ln.startswith("| ON |"))
-    t1 = pd.read_csv(out / "table1.csv")
-    assert len(t1) == 1 and t1.n_runs.iloc[0] == 1  # online runs stay out of Table I
     assert (out / "figures" / "fig3_left_online.png").exists() and (out / "figures" / "fig3_left_online.pdf").exists()
     fx_line = next(ln for ln in md.splitlines() if ln.startswith("| FI C0.95"))
     assert "50.0 (n=1) †1/1" in fx_line and "| 83 | 70 |" in fx_line
-    assert summary["online_variants"] == 3 and summary["runs_found"] == 5
+    assert summary["online_variants"] == 3 and summary["runs_found"] == 4
+    # the paper's ordering is judged by a test: two seeds of ON, one of the others: not checked
+    assert [f["number"] for f in summary["findings"]] == ["T2-SR", "T2-BCR"]
+    assert {f["status"] for f in summary["findings"]} == {"not checked"}
+    assert not (out / "table1.csv").exists()  # no offline runs
+
+
+def test_online_order_finding_and_marks(tmp_path):
+    runs = tmp_path / "runs"
+    variants = [("on", ssl(), 0.50), ("fi", ssl("fixmatch"), 0.60), ("fl", _sc(False, False), 0.70),
+                ("flsc", _sc(True, True), 0.80)]
+    wobble = (0.0, 0.02, -0.01, 0.015)
+    for i, (name, s, sr) in enumerate(variants):
+        for seed in range(3):
+            # the seed shifts every variant alike; a little own noise per variant
+            make_online(runs, f"{name}-{seed}", s, seed, sr + (0.05, -0.04, 0.0)[seed] + 0.003 * wobble[i] * seed,
+                        0.4 + 0.1 * i)
+    summary = write_report(runs, tmp_path / "out", figures=False)
+    sr = next(f for f in summary["findings"] if f["number"] == "T2-SR")
+    assert sr["status"] == "reproduced" and sr["p"] < 0.05 and "intersection-union" in sr["test"]
+    md = (tmp_path / "out" / "table2.md").read_text()
+    fl = next(ln for ln in md.splitlines() if ln.startswith("| FL L0.9 | Y | Y"))
+    assert "<sup>+</sup>" in fl and "**80.3 [69.1, 91.5]**" in fl  # better than ON; best and significantly above FlexMatch
+    comps = pd.read_csv(tmp_path / "out" / "table2_comparisons.csv")
+    assert set(comps.metric) == {"success_rate", "bin_completion_rate"} and (comps.verdict == "better").all()
+
+
+def test_online_curves_start_at_a_full_window(tmp_path):
+    from sslbench.report.online import online_curves
+
+    make_online(tmp_path, "a", ssl(), 0, 0.6, 0.5, steps=(10, 20, 30, 40), window=3)
+    x, m, lo, hi, n, window = online_curves(load_runs(tmp_path).online)[CellKey("on", None, None, False, False, None, None)]
+    assert list(x) == [30, 40] and window == 3 and n == 1  # bins_done 1 and 2 are before the window is full
 
 
 def test_online_curves_interpolate_over_common_steps(tmp_path):
@@ -435,8 +497,8 @@ def test_online_curves_interpolate_over_common_steps(tmp_path):
     make_online(tmp_path, "a", ssl(), 0, 0.6, 0.5, steps=(10, 20, 30))
     make_online(tmp_path, "b", ssl(), 1, 0.9, 0.5, steps=(15, 25, 35))
     curves = online_curves(load_runs(tmp_path).online)
-    x, m, s, n = curves[CellKey("on", None, None, False, False, None, None)]
+    x, m, lo, hi, n, _ = curves[CellKey("on", None, None, False, False, None, None)]
     assert n == 2 and x[0] == 15 and x[-1] == 30
-    # at step 20: a = 40 %, b interpolated between 30 % (15) and 60 % (25) = 45 %
+    # at step 20: a = 40 %, b interpolated between 30 % (15) and 60 % (25) = 45 %; a t-interval of 2 seeds
     i = list(x).index(20)
-    assert m[i] == pytest.approx(42.5) and s[i] == pytest.approx(np.std([40, 45], ddof=1))
+    assert m[i] == pytest.approx(42.5) and hi[i] - m[i] == pytest.approx(12.7062047 * np.std([40, 45], ddof=1) / np.sqrt(2))

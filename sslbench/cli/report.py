@@ -15,8 +15,12 @@ def register(app: typer.Typer) -> None:
         fmt: str = typer.Option("all", "--format", help="markdown, latex, csv or all (comma-separated allowed)"),
         out: Path = typer.Option(Path("reports/latest"), "--out", help="output directory"),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="render the PNG/PDF figures"),
+        metric: str = typer.Option("eval_mse", "--metric", help="Table I's value: any numeric result.json key "
+                                   "(eval_mse, eval_mse_attempts, eval_mse_negatives, dense_gt_mse, "
+                                   "sim_success_rate, ...; the report's metrics_summary lists what the runs record)"),
     ) -> None:
-        """Regenerate the paper's Table I (and Table II for online runs), figures and provenance from runs."""
+        """Regenerate the paper's Table I (and Table II for online runs) with 95% CIs, paired tests, main effects,
+        the paper's findings judged by tests, figures and provenance from runs."""
         from rich.console import Console  # noqa: PLC0415
         from rich.text import Text  # noqa: PLC0415
 
@@ -24,20 +28,25 @@ def register(app: typer.Typer) -> None:
         from sslbench.report.render import to_rich  # noqa: PLC0415
 
         formats = parse_formats(fmt)
-        rep = build_report(runs_dir, recipe, figures)
+        rep = build_report(runs_dir, recipe, figures, metric)
         written = save_report(rep, out, formats, figures)
         console = Console()
-        for name in ("table1", "table2"):
-            t = rep.table(name)
-            if t is not None:
-                console.print(to_rich(t))
-                console.print(Text(t.caption, style="dim"))
-        style = {"reproduced": "green", "not reproduced": "red", "not checked": "yellow"}
-        for f in rep.findings:
-            console.print(Text.assemble(f"Finding {f.number}: ", (f.status, f"bold {style[f.status]}"),
-                                        f": {f.claim} {f.detail}"))
-        if rep.spearman is not None:
-            console.print(f"Spearman rank correlation with the paper's Table I: {rep.spearman:.2f}")
+        for w in rep.warnings:
+            console.print(Text(w, style="bold yellow"))
+        style = {"reproduced": "green", "contradicted": "red", "inconclusive": "yellow", "not checked": "yellow"}
+        for name, part in (rep.groups or {"": rep}).items():
+            if name:
+                console.print(Text(f"\n{name}: {len(part.runs.runs)} runs (report in {out / name})", style="bold"))
+            for t in ("table1", "table2"):
+                table = part.table(t)
+                if table is not None:
+                    console.print(to_rich(table))
+                    console.print(Text(table.caption, style="dim"))
+            for f in part.all_findings:
+                console.print(Text.assemble(f"Finding {f.number}: ", (f.status, f"bold {style[f.status]}"),
+                                            f": {f.claim} {f.sentence()}"))
+            if part.spearman is not None:
+                console.print(f"Spearman rank correlation with the paper's Table I: {part.spearman:.2f}")
         for k, v in provenance_lines(rep.provenance):
             console.print(Text.assemble((f"{k}: ", "dim"), v))
         console.print(f"Wrote {len(written)} files to {out}")

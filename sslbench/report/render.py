@@ -17,6 +17,7 @@ class Cell:
     n_note: str | None = None  # "n=2": fewer seeds than expected
     diverged: str | None = None  # "1/3": seeds that diverged
     failed: str | None = None  # "1": seeds that failed
+    marks: str = ""  # superscript marks: + / − (against ON), ≡A (identical to other cells), lb (threshold at tau_lb)
 
 
 @dataclass
@@ -44,6 +45,24 @@ def decimals_for(v: float) -> int:
     return min(6, 1 - math.floor(math.log10(a)))
 
 
+def sig_decimals(v: float, digits: int = 3) -> int:
+    """Decimals that show ``v`` with ``digits`` significant digits (0 to 6)."""
+    a = abs(v)
+    if a == 0 or not math.isfinite(a):
+        return 2
+    return max(0, min(6, digits - 1 - math.floor(math.log10(a))))
+
+
+def ci_text(mean: float, low: float, high: float) -> str:
+    """``91.4 [75.2, 107.5]``: the mean with three significant digits, its interval with as many decimals."""
+    if not math.isfinite(mean):
+        return "—"
+    d = sig_decimals(mean)
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return fmt_value(mean, d)
+    return f"{fmt_value(mean, d)} [{fmt_value(low, d)}, {fmt_value(high, d)}]"
+
+
 def mean_std_text(mean: float, std: float | None) -> str:
     d = decimals_for(mean)
     if std is None or not math.isfinite(std):
@@ -58,11 +77,13 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|")
 
 
-def _with_plain_marks(c: Cell, s: str, bold: str) -> str:
+def _with_plain_marks(c: Cell, s: str, bold: str, sup: str = " {}") -> str:
     """``s`` (the cell's text as the target writes it) in ``bold`` (a template) when the cell is bold, then the
     cell's n note, † and ‡ counts as plain text (Markdown and rich)."""
     if c.bold and s:
         s = bold.format(s)
+    if c.marks:
+        s += sup.format(c.marks)
     if c.n_note:
         s += f" ({c.n_note})"
     if c.diverged:
@@ -73,7 +94,7 @@ def _with_plain_marks(c: Cell, s: str, bold: str) -> str:
 
 
 def md_cell(c: Cell) -> str:
-    return _with_plain_marks(c, _md_escape(c.text), "**{}**")
+    return _with_plain_marks(c, _md_escape(c.text), "**{}**", "<sup>{}</sup>")
 
 
 def to_markdown(t: Table, heading: bool = True) -> str:
@@ -96,7 +117,7 @@ _TEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "
                 "<": r"$<$", ">": r"$>$", "|": r"$|$"}
 _TEX_SYMBOLS = {"±": r"$\pm$", "→": r"$\rightarrow$", "×": r"$\times$", "τ": r"$\tau$", "ρ": r"$\rho$",
                 "≤": r"$\leq$", "≥": r"$\geq$", "—": "---", "–": "--", "†": r"$^\dagger$", "‡": r"$^\ddagger$",
-                "✓": "yes", "✗": "no", "⁻": "-", "³": "3"}
+                "✓": "yes", "✗": "no", "⁻": "-", "³": "3", "≡": r"$\equiv$", "−": r"$-$", "≠": r"$\neq$"}
 
 
 def tex_escape(s: str) -> str:
@@ -117,6 +138,8 @@ def tex_cell(c: Cell) -> str:
     s = tex_escape(c.text)
     if c.bold and s:
         s = rf"\textbf{{{s}}}"
+    if c.marks:
+        s += rf"\textsuperscript{{{tex_escape(c.marks)}}}"
     if c.n_note:
         s += rf"\,({tex_escape(c.n_note)})"
     if c.diverged:

@@ -198,7 +198,8 @@ def holm(pvalues) -> list[float]:
 
 
 def seeds_for_power(dz: float, alpha: float = ALPHA, power: float = POWER) -> int | None:
-    """Seeds (pairs) a two-sided paired t-test needs for ``power`` at standardised effect ``dz``.
+    """Seeds (pairs) a two-sided paired t-test needs for ``power`` at standardised effect ``dz``: the smallest n
+    whose power (statsmodels TTestPower, the noncentral t) reaches it.
 
     None when there is no effect to detect (dz = 0) or the answer is above MAX_SEEDS.
     """
@@ -209,14 +210,10 @@ def seeds_for_power(dz: float, alpha: float = ALPHA, power: float = POWER) -> in
         return 2
     if dz == 0:
         return None
-    try:
-        n = TTestPower().solve_power(effect_size=dz, alpha=alpha, power=power, alternative="two-sided")
-    except (ValueError, RuntimeError, ArithmeticError):
-        return None
-    n = float(np.asarray(n).ravel()[0])
-    if not math.isfinite(n) or n > MAX_SEEDS:
-        return None
-    return max(2, math.ceil(n - 1e-9))
+    n = np.arange(2, MAX_SEEDS + 1)
+    with np.errstate(all="ignore"):
+        reached = np.asarray(TTestPower().power(effect_size=dz, nobs=n, alpha=alpha, alternative="two-sided")) >= power
+    return int(n[np.argmax(reached)]) if reached.any() else None
 
 
 # -------------------------------------------------------------------------------------------- main effects

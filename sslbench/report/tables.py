@@ -1,4 +1,4 @@
-"""Aggregate runs into cells (mean and sample std over seeds) and lay them out as the paper's Table I."""
+"""Aggregate runs into cells (mean and 95% CI over seeds) and lay them out as the paper's Table I."""
 
 from __future__ import annotations
 
@@ -8,8 +8,14 @@ from collections import Counter
 import numpy as np
 import pandas as pd
 
-from sslbench.report.render import Cell, Table, decimals_for, fmt_value, mean_std_text
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from sslbench.report.metrics import METRICS, Metric
+from sslbench.report.metrics import value as metric_value
+from sslbench.report.render import Cell, Table, ci_text, sig_decimals
 from sslbench.report.runs import METHOD_SHORT, CellKey, Run, sort_key
+from sslbench.report.stats import ALPHA, ci_method_text, mean_ci
 
 KEY_COLUMNS = ["method", "tau", "tau_lb", "soft", "contextual", "topk", "train_size"]
 
@@ -28,12 +34,24 @@ def group_by_cell(runs: list[Run], expected: dict[CellKey, int]) -> list[tuple[C
             for key in sorted(set(by_key) | set(expected), key=sort_key)]
 
 
-def aggregate(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
-    """One row per cell (found or expected): seed counts, status counts, eval MSE x 1e3 mean and std."""
+def aggregate(runs: list[Run], expected: dict[CellKey, int], metric: Metric | None = None,
+              pick: Callable[[Run], float | None] | None = None) -> pd.DataFrame:
+    """One row per cell (found or expected): seed and status counts, the table metric's mean with its 95% CI in
+    display units (and the raw value per seed, for the paired tests), and eval MSE x 1e3 (for the paper).
+
+    ``pick`` reads a run's value (default: the metric's result.json value; the epoch budget passes one that
+    reads the validation-selected epoch). A failed run has no value.
+    """
+    metric = metric or METRICS["eval_mse"]
+    pick = pick or (lambda r: metric_value(r, metric))
+    mse = METRICS["eval_mse"]
     rows = []
     for key, rs in group_by_cell(runs, expected):
-        usable = [r for r in rs if r.status != "failed" and r.eval_mse is not None]
-        vals = [r.eval_mse * 1e3 for r in usable]
+        usable = [r for r in rs if r.status != "failed"]
+        values = _per_seed(usable, pick)
+        mse_values = _per_seed(usable, lambda r: metric_value(r, mse))
+        ci = mean_ci([v * metric.factor for v in values.values()], clip=metric.clip)
+        mci = mean_ci([v * 1e3 for v in mse_values.values()], clip=mse.clip)
         pl_first = [float(r.result["pseudo_label_fraction_first"]) for r in rs
                     if _is_num(r.result.get("pseudo_label_fraction_first"))]
         pl_last = [float(r.result["pseudo_label_fraction_last"]) for r in rs
@@ -42,14 +60,23 @@ def aggregate(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
             **{c: getattr(key, c) for c in KEY_COLUMNS},
             "n_expected": expected.get(key, len(rs)),
             "n_runs": len(rs),
-            "n_values": len(vals),
+            "n_values": ci.n,
             "n_ok": sum(r.status == "ok" for r in rs),
             "n_diverged": sum(r.status == "diverged" for r in rs),
             "n_failed": sum(r.status == "failed" for r in rs),
-            "mse_e3_mean": float(np.mean(vals)) if vals else math.nan,
-            "mse_e3_std": _nan(sample_std(vals)),
-            "mse_e3_min": min(vals) if vals else math.nan,
-            "mse_e3_max": max(vals) if vals else math.nan,
+            "metric": metric.name,
+            "value_mean": ci.mean,
+            "value_ci_low": ci.low,
+            "value_ci_high": ci.high,
+            "value_std": _nan(sample_std([v * metric.factor for v in values.values()])),
+            "ci_method": ci.method,
+            "n_mse": mci.n,
+            "mse_e3_mean": mci.mean,
+            "mse_e3_std": _nan(sample_std([v * 1e3 for v in mse_values.values()])),
+            "mse_e3_ci_low": mci.low,
+            "mse_e3_ci_high": mci.high,
+            "mse_e3_min": min(v * 1e3 for v in mse_values.values()) if mse_values else math.nan,
+            "mse_e3_max": max(v * 1e3 for v in mse_values.values()) if mse_values else math.nan,
             "pl_first_mean": float(np.mean(pl_first)) if pl_first else math.nan,
             "pl_first_std": _nan(sample_std(pl_first)),
             "pl_last_mean": float(np.mean(pl_last)) if pl_last else math.nan,
@@ -58,8 +85,20 @@ def aggregate(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFrame:
             "statuses": " ".join(r.status for r in rs),
             "run_dirs": " ".join(r.path.name for r in rs),
             "key": key,
+            "values": values,
+            "mse_values": mse_values,
         })
     return pd.DataFrame(rows)
+
+
+def _per_seed(runs: list[Run], pick) -> dict[int, float]:
+    """seed -> raw value (the mean when a seed ran twice in one cell)."""
+    found: dict[int, list[float]] = {}
+    for r in runs:
+        v = pick(r)
+        if v is not None and math.isfinite(v):
+            found.setdefault(r.seed, []).append(float(v))
+    return {s: float(np.mean(v)) for s, v in sorted(found.items())}
 
 
 def _is_num(x) -> bool:
@@ -71,7 +110,7 @@ def _nan(x: float | None) -> float:
 
 
 def cells_csv(cells: pd.DataFrame) -> str:
-    out = cells.drop(columns=["key"]).copy()
+    out = cells.drop(columns=["key", "values", "mse_values"]).copy()
     out["topk"] = out["topk"].map(lambda k: "full" if k is None or (isinstance(k, float) and math.isnan(k)) else int(k))
     return out.to_csv(index=False, float_format="%.8g")
 
@@ -127,12 +166,13 @@ def _row_of(cells: pd.DataFrame) -> dict[CellKey, pd.Series]:
     return {row["key"]: row for _, row in cells.iterrows()}
 
 
-def mse_cell(row: pd.Series | None) -> Cell:
+def value_cell(row: pd.Series | None) -> Cell:
+    """A cell's mean and 95% CI (display units), with its n, diverged and failed notes."""
     if row is None:
         return Cell("")
     c = Cell()
     if row["n_values"] > 0:
-        c.text = mean_std_text(row["mse_e3_mean"], row["mse_e3_std"])
+        c.text = ci_text(row["value_mean"], row["value_ci_low"], row["value_ci_high"])
     else:
         c.text = "diverged" if row["n_diverged"] else "—"
     if row["n_values"] < row["n_expected"]:
@@ -144,25 +184,43 @@ def mse_cell(row: pd.Series | None) -> Cell:
     return c
 
 
-def best_keys(cells: pd.DataFrame, columns: list) -> set[CellKey]:
-    """Per column, the cells whose mean (as displayed) equals the lowest mean of the column."""
-    best = set()
-    for col in columns:
-        sub = cells[np.array([k.topk == col for k in cells["key"]]) & cells["n_values"].gt(0).to_numpy()]
-        if sub.empty:
-            continue
-        m = sub["mse_e3_mean"].min()
-        shown = fmt_value(m, decimals_for(m))
-        best |= {row["key"] for _, row in sub.iterrows()
-                 if fmt_value(row["mse_e3_mean"], decimals_for(row["mse_e3_mean"])) == shown}
-    return best
+def column_of(key: CellKey):
+    """The Table I column of a cell: its top-k (ON sits in the Full column)."""
+    return None if key.method == "on" else key.topk
 
 
-def table1(cells: pd.DataFrame) -> Table:
+@dataclass
+class Marks:
+    """What Table I marks beside a cell's value."""
+
+    vs_on: dict = field(default_factory=dict)  # CellKey -> Comparison against ON
+    best: dict = field(default_factory=dict)  # column -> Comparison of the column's best with the next
+    identical: dict = field(default_factory=dict)  # CellKey -> class letter
+    at_lb: dict = field(default_factory=dict)  # CellKey -> (runs at tau_lb throughout, runs recording it)
+
+    def of(self, key: CellKey, metric: Metric) -> str:
+        out = []
+        comp = self.vs_on.get(key)
+        verdict = comp.verdict(metric) if comp is not None else ""
+        out.append({"better": "+", "worse": "−", "differs": "≠"}.get(verdict, ""))
+        if key in self.identical:
+            out.append(f"≡{self.identical[key]}")
+        if key in self.at_lb:
+            out.append("lb")
+        return " ".join(o for o in out if o)
+
+    def bold(self, key: CellKey, metric: Metric) -> bool:
+        comp = self.best.get(column_of(key))
+        return comp is not None and comp.a == key and comp.verdict(metric) == "better"
+
+
+def table1(cells: pd.DataFrame, metric: Metric | None = None, marks: Marks | None = None, name: str = "table1",
+           title: str | None = None, when: str = "at the final epoch") -> Table:
+    metric = metric or METRICS["eval_mse"]
+    marks = marks or Marks()
     variants, columns = layout(cells)
     label = Labeller(list(cells["key"]))
     by_key = _row_of(cells)
-    best = best_keys(cells, columns)
     rows = []
     for v in variants:
         row = [Cell(label(v)), Cell(yn(v, "soft")), Cell(yn(v, "contextual"))]
@@ -170,21 +228,41 @@ def table1(cells: pd.DataFrame) -> Table:
             key = CellKey(v.method, v.tau, v.tau_lb, v.soft, v.contextual, col, v.train_size)
             if v.method == "on":  # ON has no pseudo-labels: its one value goes in the Full column
                 key = v if col is None else None
-            c = mse_cell(by_key.get(key))
-            c.bold = key in best
+            c = value_cell(by_key.get(key))
+            if key is not None and key in by_key:
+                c.bold = marks.bold(key, metric)
+                c.marks = marks.of(key, metric)
             row.append(c)
         rows.append(row)
     sizes = sorted({v.train_size for v in variants if v.method != "on" and v.train_size is not None})
     seeds = Counter(int(n) for n in cells["n_expected"]).most_common(1)
+    n_seeds = seeds[0][0] if seeds else 0
+    method = ci_method_text(cells["ci_method"])
+    legend = []
+    if marks.vs_on:
+        legend.append(f"+ / −: {'better / worse' if metric.sign() else 'different'} than ON at the same train size "
+                      f"(paired by seed{', on log ' + metric.label if metric.log else ''}, Holm-adjusted "
+                      f"p < {ALPHA:g} over the {len(marks.vs_on)} comparisons).")
+    if metric.sign():
+        legend.append("Bold: the best cell of a column, only where a paired test shows it better than the next best "
+                      "(Holm-adjusted over the columns); no bold: no column's best is significantly better.")
+    else:
+        legend.append(f"No bold: {metric.name} has no better side.")
+    if marks.identical:
+        legend.append("≡A: bitwise identical results (every seed, every epoch) to the other cells marked ≡A.")
+    if marks.at_lb:
+        legend.append("lb: the adaptive threshold never rose above tau_lb in any epoch of these runs.")
     caption = (
-        "Eval MSE (x 1e-3) on the evaluation set: mean ± sample standard deviation (ddof=1) over "
-        f"{seeds[0][0] if seeds else 0} seed{'' if seeds and seeds[0][0] == 1 else 's'} per cell. S: soft weighting; C: contextual curriculum; 5, 100, Full: "
-        "top-k pseudo-labels per image; prefix L: tau_lb, C: tau. "
+        f"{metric.title()} on the evaluation set {when}, {metric.better}: mean [95% CI] over n = {n_seeds} "
+        f"seed{'' if n_seeds == 1 else 's'} per cell; CI: {method}. S: soft weighting; C: contextual curriculum; "
+        "5, 100, Full: top-k pseudo-labels per image; prefix L: tau_lb, C: tau. "
         + (f"SSL runs train on {', '.join(map(str, sizes))} attempts; ON rows are labelled by theirs. " if sizes else "")
-        + "Bold: the best cell of each column. (n=k): only k seeds have a result. "
-        "† d/n: d of n seeds diverged (their final MSE is included when finite). ‡ f: f seeds failed (not included)."
+        + " ".join(legend)
+        + " (n=k): only k seeds have a value. † d/n: d of n seeds diverged (their last finite value is included). "
+        "‡ f: f seeds failed (not included)."
     )
-    return Table("table1", "Table I: eval MSE (x 1e-3)", ["Method", "S", "C", *map(topk_label, columns)],
+    head = title or f"Table I: {metric.title()}"
+    return Table(name, head, ["Method", "S", "C", *map(topk_label, columns)],
                  rows, caption, "lcc" + "r" * len(columns), group_breaks(variants))
 
 
@@ -218,3 +296,74 @@ def pseudo_label_table(cells: pd.DataFrame) -> Table | None:
     return Table("pseudo_labels", "Pseudo-label fraction (first → last epoch)",
                  ["Method", "S", "C", *map(topk_label, columns)], rows, caption,
                  "lcc" + "r" * len(columns), group_breaks(variants))
+
+
+def degenerate_table(cells: pd.DataFrame, identical: dict, at_lb: dict) -> Table | None:
+    """The cells flagged in Table I: classes of bitwise identical cells, and runs at tau_lb throughout."""
+    if not identical and not at_lb:
+        return None
+    label = Labeller(list(cells["key"]))
+    by_key = _row_of(cells)
+    words = lambda k: (f"{label(k)}, soft {'on' if k.soft else 'off'}, contextual {'on' if k.contextual else 'off'}, "  # noqa: E731
+                       f"top-k {topk_label(k.topk)}") if k.method != "on" else label(k)
+    rows, breaks = [], set()
+    classes: dict[str, list[CellKey]] = {}
+    for k, c in identical.items():
+        classes.setdefault(c, []).append(k)
+    for c, keys in sorted(classes.items(), key=lambda kv: (len(kv[0]), kv[0])):
+        keys = sorted(keys, key=sort_key)
+        row = by_key.get(keys[0])
+        value = "" if row is None else ci_text(row["value_mean"], row["value_ci_low"], row["value_ci_high"])
+        rows.append([Cell(f"≡{c}"), Cell("; ".join(words(k) for k in keys)), Cell(value)])
+    if at_lb:
+        breaks.add(len(rows))
+        for k in sorted(at_lb, key=sort_key):
+            a, n = at_lb[k]
+            rows.append([Cell("lb"), Cell(words(k)), Cell(f"{a} of {n} runs at tau_lb throughout")])
+    caption = ("Degenerate cells. ≡X: cells whose runs are bitwise identical seed by seed (final result and every "
+               "epoch's eval MSE): they are one configuration in effect, and their differences are not evidence. "
+               "lb: runs whose adaptive threshold never exceeded tau_lb (metrics.jsonl threshold_above_lb_steps 0 in "
+               "every epoch), so the curriculum never acted.")
+    return Table("degenerate", "Degenerate cells", ["Mark", "Cells", "Value"], rows, caption, "llr", breaks)
+
+
+def metrics_summary(runs: list[Run], expected: dict[CellKey, int], names: list[str]) -> tuple[pd.DataFrame, Table | None]:
+    """Every recorded metric side by side: one row per cell, mean (display units) per metric; the CSV frame
+    also has each metric's 95% CI and n."""
+    from sslbench.report.metrics import get  # noqa: PLC0415
+
+    metrics = [get(n) for n in names]
+    rows, trows, variants = [], [], []
+    keys = []
+    for key, rs in group_by_cell(runs, expected):
+        usable = [r for r in rs if r.status != "failed"]
+        row = {c: getattr(key, c) for c in KEY_COLUMNS}
+        row["topk"] = topk_label(key.topk)
+        for m in metrics:
+            ci = mean_ci([v * m.factor for v in _per_seed(usable, lambda r, m=m: metric_value(r, m)).values()],
+                         clip=m.clip)
+            row.update({f"{m.name}_mean": ci.mean, f"{m.name}_ci_low": ci.low, f"{m.name}_ci_high": ci.high,
+                        f"{m.name}_n": ci.n})
+        rows.append(row)
+        keys.append(key)
+    frame = pd.DataFrame(rows)
+    if frame.empty or not metrics:
+        return frame, None
+    label = Labeller(keys)
+    for key, row in zip(keys, rows):
+        trows.append([Cell(label(key)), Cell(yn(key, "soft")), Cell(yn(key, "contextual")),
+                      Cell("" if key.method == "on" else topk_label(key.topk)),
+                      *[Cell(_short(row[f"{m.name}_mean"])) for m in metrics]])
+        variants.append(key)
+    header = ["Cell", "S", "C", "top-k", *[m.name for m in metrics]]
+    legend = "; ".join(f"{m.name}: {m.title()}, {m.better}" for m in metrics)
+    caption = ("Every metric the runs record, side by side: mean over seeds at the final epoch (result.json); "
+               f"95% CIs and n per metric are in metrics_summary.csv. {legend}.")
+    return frame, Table("metrics_summary", "All recorded metrics (means)", header, trows, caption,
+                        "lccc" + "r" * len(metrics), group_breaks(variants), long=True)
+
+
+def _short(v: float) -> str:
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.{sig_decimals(v)}f}"
