@@ -88,6 +88,13 @@ def test_mean_ci_edge_cases():
 
 def test_holm_matches_r_p_adjust():
     assert stats.holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    from statsmodels.stats.multitest import multipletests
+
+    for seed in range(5):
+        p = np.random.default_rng(seed).uniform(0, 0.2, size=17) ** 2
+        assert stats.holm(p) == pytest.approx(list(multipletests(p, method="holm")[1]))
+    assert stats.holm([0.5, 0.6, 0.7]) == [1.0, 1.0, 1.0]  # running maximum, capped at 1
+    assert stats.holm([0.4, 0.4]) == pytest.approx([0.8, 0.8])  # ties
     out = stats.holm([0.01, float("nan"), 0.04])  # NaN is no test: two tests, not three
     assert out[0] == pytest.approx(0.02) and math.isnan(out[1]) and out[2] == pytest.approx(0.04)
 

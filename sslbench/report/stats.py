@@ -5,7 +5,7 @@
 - ``paired_test``: a paired t-test (scipy.stats.ttest_rel) of two cells over the seeds both have, on the
   log scale for MSE-like metrics (a ratio: runs of one seed are correlated across cells, so pairing removes
   the seed's share of the spread) or the raw scale for rates.
-- ``holm``: Holm's step-down adjustment (statsmodels.stats.multitest.multipletests).
+- ``holm``: Holm's step-down adjustment (as statsmodels.stats.multitest.multipletests computes it).
 - ``seeds_for_power``: seeds a paired t-test needs for 80% power at the observed standardised effect
   (statsmodels.stats.power.TTestPower: a paired test is a one-sample test of the differences).
 - ``main_effects``: an additive OLS model (statsmodels) with seed as a block factor; a Wald F-test per factor
@@ -186,14 +186,20 @@ def one_sample_test(d, level: float = LEVEL) -> Paired | None:
 
 
 def holm(pvalues) -> list[float]:
-    """Holm-adjusted p-values; NaN stays NaN and does not count as a test."""
-    from statsmodels.stats.multitest import multipletests  # noqa: PLC0415
+    """Holm-adjusted p-values; NaN stays NaN and does not count as a test.
 
+    Holm's step-down rule in numpy: sorted ascending, p_(i) x (m - i), running maximum, capped at 1. The same
+    numbers as statsmodels' ``multipletests(method="holm")`` (the tests compare them), which is not called here
+    because it runs a full ``gc.collect()`` on every call (half a second each beside torch).
+    """
     p = np.asarray(pvalues, dtype=float)
     out = np.full(p.shape, np.nan)
-    ok = np.isfinite(p)
-    if ok.any():
-        out[ok] = multipletests(p[ok], alpha=ALPHA, method="holm")[1]
+    ok = np.flatnonzero(np.isfinite(p))
+    if ok.size:
+        order = ok[np.argsort(p[ok], kind="stable")]
+        m = order.size
+        adj = np.maximum.accumulate(p[order] * (m - np.arange(m)))
+        out[order] = np.minimum(adj, 1.0)
     return [float(v) for v in out]
 
 
@@ -265,6 +271,8 @@ def main_effects(data: pd.DataFrame, factors: list[str], value: str = "y", block
     data = data.dropna(subset=[value, *terms]).copy()
     for t in terms:
         data[t] = data[t].astype(str)
+    if data[value].nunique() < 2:
+        raise ValueError("the values do not vary")
     X, columns_of, levels_of = _design(data, terms)
     if np.linalg.matrix_rank(X.to_numpy()) < X.shape[1]:
         raise ValueError("the factors are confounded in these runs (the design matrix is rank deficient)")
