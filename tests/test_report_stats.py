@@ -103,6 +103,9 @@ def test_seeds_for_power_matches_cohen():
     assert stats.seeds_for_power(0.5) == 34 and stats.seeds_for_power(-0.8) == 15
     assert stats.seeds_for_power(0.0) is None and stats.seeds_for_power(1e-4) is None  # over MAX_SEEDS
     assert stats.seeds_for_power(2.0) >= 2
+    # a huge effect: scipy's noncentral t returns NaN for some n (version-dependent); the answer stays 3
+    # (n = 2 has power 0.70 at alpha 0.025: one degree of freedom)
+    assert stats.seeds_for_power(18.7, alpha=0.025) == 3
 
 
 def _graft() -> pd.DataFrame:

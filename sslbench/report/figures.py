@@ -88,7 +88,10 @@ def _band(ax, x, mean, low, high, **kw):
         lo = np.where(ok, low, mean)
         if ax.get_yscale() == "log":
             lo = np.maximum(lo, np.min(mean[mean > 0]) * 1e-2 if np.any(mean > 0) else 1e-12)
-        ax.fill_between(x, lo, np.where(ok, high, mean), color=line.get_color(), alpha=0.15, linewidth=0)
+        hi = np.where(ok, high, mean)
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.12, linewidth=0)
+        for edge in (lo, hi):  # thin edges in the line's colour: overlapping bands stay apart
+            ax.plot(x, edge, color=line.get_color(), linewidth=0.6, alpha=0.7, linestyle=line.get_linestyle())
     return line
 
 
@@ -122,7 +125,6 @@ def mse_figure(curves: dict, factor: str, all_keys: list[CellKey], metric: Metri
         return None
     chosen, what = sel
     families = sorted({k.method for k in chosen}, key=lambda m: sort_key(next(k for k in chosen if k.method == m)))
-    label = Labeller(all_keys)
     ons = sorted((k for k in curves if k.method == "on"), key=sort_key)
     fig, axes = _new_figure(len(families))
     _log_if_wide(axes, [curves[k][1] for k in [*chosen, *ons]])
@@ -145,7 +147,6 @@ def mse_figure(curves: dict, factor: str, all_keys: list[CellKey], metric: Metri
     axes[0].set_ylabel(metric.title())
     title = "Contextual curriculum on vs off" if factor == "contextual" else "Soft vs hard weighting"
     fig.suptitle(f"{title} ({what})", fontsize=10)
-    del label
     return fig
 
 

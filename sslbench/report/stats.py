@@ -218,7 +218,15 @@ def seeds_for_power(dz: float, alpha: float = ALPHA, power: float = POWER) -> in
         return None
     n = np.arange(2, MAX_SEEDS + 1)
     with np.errstate(all="ignore"):
-        reached = np.asarray(TTestPower().power(effect_size=dz, nobs=n, alpha=alpha, alternative="two-sided")) >= power
+        p = np.asarray(TTestPower().power(effect_size=dz, nobs=n, alpha=alpha, alternative="two-sided"), dtype=float)
+    bad = ~np.isfinite(p)
+    if bad.any():  # scipy's noncentral t gives NaN for a very large noncentrality: a normal approximation there
+        from scipy import stats  # noqa: PLC0415
+
+        df = n[bad] - 1.0
+        crit = stats.t.ppf(1 - alpha / 2, df)
+        p[bad] = stats.norm.sf((crit - dz * np.sqrt(n[bad])) / np.sqrt(1 + crit**2 / (2 * df)))
+    reached = p >= power
     return int(n[np.argmax(reached)]) if reached.any() else None
 
 
