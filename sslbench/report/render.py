@@ -31,6 +31,7 @@ class Table:
     breaks: set[int] = field(default_factory=set)  # a rule before these row indices
     notes: list[str] = field(default_factory=list)  # printed under the table
     long: bool = False  # LaTeX: a longtable that breaks across pages instead of a floating table
+    wide: bool = False  # LaTeX: many columns: script size, narrow column gaps
 
 
 def fmt_value(v: float, decimals: int) -> str:
@@ -191,7 +192,7 @@ def to_latex(t: Table) -> str:
 def _to_longtable(t: Table) -> str:
     head = _tex_head(t)
     lines = [
-        r"{\small",
+        r"{\scriptsize\setlength{\tabcolsep}{3pt}" if t.wide else r"{\small",
         rf"\begin{{longtable}}{{{t.align}}}",
         rf"\caption{{{tex_escape(t.caption)}}}\label{{tab:{t.name}}} \\",
         r"\toprule", head, r"\midrule", r"\endfirsthead",

@@ -360,7 +360,7 @@ def metrics_summary(runs: list[Run], expected: dict[CellKey, int], names: list[s
     caption = ("Every metric the runs record, side by side: mean over seeds at the final epoch (result.json); "
                f"95% CIs and n per metric are in metrics_summary.csv. {legend}.")
     return frame, Table("metrics_summary", "All recorded metrics (means)", header, trows, caption,
-                        "lccc" + "r" * len(metrics), group_breaks(variants), long=True)
+                        "lccc" + "r" * len(metrics), group_breaks(variants), long=True, wide=True)
 
 
 def _short(v: float) -> str:
