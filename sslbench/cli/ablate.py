@@ -42,11 +42,12 @@ def ablate(
     import importlib.util
     import time
 
-    from rich.console import Console, Group
+    from rich.console import Group
     from rich.live import Live
     from rich.table import Table
 
     from sslbench.errors import UserError
+    from sslbench.progress import results
     from sslbench.runner.ablate import (
         dataset_ready,
         default_workers,
@@ -58,7 +59,7 @@ def ablate(
     from sslbench.runner.engines import EngineOptions
     from sslbench.runner.recipe import base_config, load_recipe
 
-    console = Console()
+    console = results()
     recipe = load_recipe(grid)
     if engine not in ("local", "ray", "slurm"):
         raise UserError(f"--engine {engine!r}: choose local, ray or slurm")
@@ -138,7 +139,7 @@ def ablate(
     if done == len(plan.runs):
         summary = execute(plan, opts, runs_dir)  # nothing to run: no live display
     else:
-        with Live(console=console, refresh_per_second=2, transient=False) as live:
+        with Live(console=results(stderr=True), refresh_per_second=2, transient=False) as live:
             summary = execute(plan, opts, runs_dir, on_update=lambda s: live.update(render(s)))
     locked = summary.count("locked")
     console.print(f"finished in {_fmt_s(summary.elapsed_s)}: {summary.count('ok')} ok, {summary.count('diverged')} "

@@ -18,16 +18,16 @@ def bench(
     only: str = typer.Option(None, "--only", help="Run one stage only (dataset, ingest, sim, train, ssl, runner)."),
 ) -> None:
     """Measure every figure an issue sets a target for: value, unit, target, and whether it is met."""
-    from rich.console import Console
     from rich.table import Table
 
     from sslbench.benchmarks import available_modules, run_all
     from sslbench.errors import UserError
+    from sslbench.progress import results
 
     stages = [m.split(".")[1] for m in available_modules()]
     if only and only not in stages:
         raise UserError(f"--only {only!r} is not a benchmark stage; choose one of {', '.join(stages)}")
-    err = Console(stderr=True)
+    err = results(stderr=True)
     figures = run_all(quick, only, on_module=lambda s: err.print(f"[dim]bench: {s}...[/dim]"))
     if as_json:
         print(json.dumps({f.name: f.to_dict() for f in figures}, indent=2))
@@ -38,6 +38,6 @@ def bench(
         for f in figures:
             ok = "-" if f.ok is None else ("[green]yes[/green]" if f.ok else "[red]no[/red]")
             table.add_row(f.name, f"{f.value:.4g}", f.unit, f.target, ok, f.detail)
-        Console().print(table)
+        results().print(table)
     if any(f.ok is False for f in figures):
         sys.exit(1)

@@ -36,7 +36,6 @@ def collect(
     An episode ends when the bin is clear or after 15 attempts. Interrupted (Ctrl-C) or killed, every
     completed episode stays in the dataset.
     """
-    from rich.console import Console
     from rich.table import Table
 
     from sslbench.config import validate
@@ -44,6 +43,7 @@ def collect(
     from sslbench.sim.collect import collect as run_collect
 
     from sslbench.errors import UserError
+    from sslbench.progress import results
 
     try:
         cam_w, cam_h = (int(v) for v in camera.lower().split("x"))
@@ -56,7 +56,7 @@ def collect(
                                    "workers": workers, "logs": logs, "noise": noise, "ground_truth": ground_truth,
                                    "camera_width": cam_w, "camera_height": cam_h, "robot": robot},
                    where="collect")
-    console = Console()
+    console = results()
     try:
         summary = run_collect(cfg, progress=True)
     except KeyboardInterrupt:

@@ -21,12 +21,12 @@ def info(
 ) -> None:
     """Attempts, episodes, successes, resolution, splits, schema version and source of a dataset."""
     from sslbench.dataset.info import dataset_info
+    from sslbench.progress import results
 
     summary = dataset_info(data)
     if as_json:
         print(json.dumps(summary, indent=2))
         return
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"dataset {summary['path']}", show_header=False)
@@ -54,7 +54,7 @@ def info(
     ]
     for k, v in rows:
         table.add_row(k, v)
-    Console().print(table)
+    results().print(table)
 
 
 @dataset_app.command("show")
@@ -74,11 +74,10 @@ def show(
 @dataset_app.command("validate")
 def validate(data: Path = typer.Argument(..., help="dataset store")) -> None:
     """Check shapes, value ranges (unit normals, finite heights, rewards, pixels) and splits."""
-    from rich.console import Console
-
     from sslbench.dataset.validate import validate_store
+    from sslbench.progress import results
 
-    console = Console()
+    console = results()
     for line in validate_store(data):
         console.print(f"[green]ok[/green] {line}")
     console.print(f"{data}: valid")

@@ -29,11 +29,11 @@ def ingest(
     Exit code 0 when every attempt was ingested, 1 when a damaged log lost attempts (unless
     --allow-partial), 2 on bad input.
     """
-    from rich.console import Console
     from rich.table import Table
 
     from sslbench.errors import UserError
     from sslbench.ingest.core import ingest_logs, summary_rows
+    from sslbench.progress import results
 
     if ros2 and not topics:
         raise UserError("--ros2 needs --topics color=...,depth=...,info=...,grasp=...")
@@ -41,7 +41,7 @@ def ingest(
         raise UserError("--topics is for ROS 2 bags; add --ros2")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
                          ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance)
-    console = Console()
+    console = results()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):
         table.add_column(col)

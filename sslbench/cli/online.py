@@ -54,7 +54,7 @@ def online(
     import json
     import time
 
-    from rich.console import Console, Group
+    from rich.console import Group
     from rich.live import Live
     from rich.table import Table
 
@@ -68,11 +68,12 @@ def online(
         plan_online,
         prepare_checkpoint,
     )
+    from sslbench.progress import results
     from sslbench.runner.ablate import Plan, default_workers, execute
     from sslbench.runner.engines import EngineOptions
     from sslbench.runner.store import read_json
 
-    console = Console()
+    console = results()
     recipe = load_online_recipe(recipe_path)
     if engine not in ("local", "ray", "slurm"):
         raise UserError(f"--engine {engine!r}: choose local, ray or slurm")
@@ -135,7 +136,7 @@ def online(
                 f"[{'red' if state['failed'] else 'green'}]failed {state['failed']}[/]  elapsed {_fmt_s(elapsed)}")
         return Group(head, run_table("runs (SR, BCR: latest 15 bins)"))
 
-    with Live(console=console, refresh_per_second=1, transient=True) as live:
+    with Live(console=results(stderr=True), refresh_per_second=1, transient=True) as live:
         def update(state: dict) -> None:
             if time.monotonic() - last_render[0] >= 2.0 or state["left"] == 0:
                 last_render[0] = time.monotonic()

@@ -17,16 +17,16 @@ def register(app: typer.Typer) -> None:
         figures: bool = typer.Option(True, "--figures/--no-figures", help="render the PNG/PDF figures"),
     ) -> None:
         """Regenerate the paper's Table I (and Table II for online runs), figures and provenance from runs."""
-        from rich.console import Console  # noqa: PLC0415
         from rich.text import Text  # noqa: PLC0415
 
+        from sslbench.progress import results  # noqa: PLC0415
         from sslbench.report.core import build_report, parse_formats, provenance_lines, save_report  # noqa: PLC0415
         from sslbench.report.render import to_rich  # noqa: PLC0415
 
         formats = parse_formats(fmt)
         rep = build_report(runs_dir, recipe, figures)
         written = save_report(rep, out, formats, figures)
-        console = Console()
+        console = results()
         for name in ("table1", "table2"):
             t = rep.table(name)
             if t is not None:

@@ -84,14 +84,13 @@ def train(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Train ConvSAC (variant on) or SSL-ConvSAC into RUN_DIR: config.json, metrics.jsonl, checkpoint.pt, result.json."""
-    from rich.console import Console
-
     from sslbench.config import validate
     from sslbench.errors import UserError
+    from sslbench.progress import results
     from sslbench.train import train as run_train
     from sslbench.train.config import TrainConfig
 
-    console = Console(stderr=True)
+    console = results(stderr=True)
     data_dict = _load_yaml(config)
     overridden: list[str] = []
     k = _parse_topk(topk)
@@ -123,8 +122,9 @@ def _fmt(v: Any) -> str:
 
 
 def _print_result(result: dict, out: Path) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from sslbench.progress import results
 
     table = Table(title=f"sslbench train: {out}", show_header=True)
     table.add_column("metric")
@@ -136,7 +136,7 @@ def _print_result(result: dict, out: Path) -> None:
             table.add_row(key, _fmt(result[key]))
     if isinstance(result.get("eval_mse"), float):
         table.add_row("eval_mse x 1e3 (Table I)", f"{result['eval_mse'] * 1e3:.2f}")
-    Console().print(table)
+    results().print(table)
 
 
 def pretrain(
@@ -152,10 +152,10 @@ def pretrain(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Dense offline pretraining of ConvSAC against ground-truth Q maps and surface-normal actions."""
-    from rich.console import Console
     from rich.table import Table
 
     from sslbench.config import validate
+    from sslbench.progress import results
     from sslbench.train.pretrain import PretrainConfig
     from sslbench.train.pretrain import pretrain as run_pretrain
 
@@ -172,4 +172,4 @@ def pretrain(
     table.add_column("value", justify="right")
     for key, value in summary.items():
         table.add_row(key, _fmt(value))
-    Console().print(table)
+    results().print(table)

@@ -212,11 +212,9 @@ def make_synthetic_dataset(path: str | os.PathLike, episodes: int, attempts_per_
     meta = synthetic_meta(hw, seed, noise, episodes=episodes, attempts_per_episode=attempts_per_episode,
                           with_gt=with_gt)
     store = DatasetStore.create(path, meta)
-    episode_range = range(episodes)
-    if progress:
-        from rich.progress import track
+    from sslbench.progress import progress as progress_bar
 
-        episode_range = track(episode_range, description="synthetic episodes")
-    for e in episode_range:
-        store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
+    with progress_bar(enabled=progress) as bar:
+        for e in bar.track(range(episodes), description="synthetic episodes"):
+            store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
     return Path(path)

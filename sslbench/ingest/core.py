@@ -432,10 +432,12 @@ class _Bar:
         if not self.enabled:
             return None
         if self.progress is None:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
-            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                     TextColumn("attempts"), TimeElapsedColumn())
+            from sslbench.progress import progress
+
+            self.progress = progress("{task.description}", BarColumn(), MofNCompleteColumn(), "attempts",
+                                     TimeElapsedColumn())
             self.progress.__enter__()
         return self.progress.add_task(f"ingest {name}", total=total)
 

@@ -338,11 +338,12 @@ class _Progress:
 
     def __enter__(self):
         if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TimeRemainingColumn
 
-            self.progress = Progress(TextColumn("collect"), BarColumn(), MofNCompleteColumn(),
-                                     TextColumn("success {task.fields[rate]}"), TextColumn("episodes {task.fields[eps]}"),
-                                     TextColumn("ETA"), TimeRemainingColumn())
+            from sslbench.progress import progress
+
+            self.progress = progress("collect", BarColumn(), MofNCompleteColumn(), "success {task.fields[rate]}",
+                                     "episodes {task.fields[eps]}", "ETA", TimeRemainingColumn())
             self.progress.__enter__()
             self.task = self.progress.add_task("collect", total=self.attempts, rate="-", eps=0)
             self.update(self._initial)

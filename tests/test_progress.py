@@ -1,0 +1,48 @@
+"""Output when piped: progress bars on stderr, result lines whole (no wrapping at 80 columns)."""
+
+import io
+import subprocess
+import sys
+
+from sslbench.progress import progress, results
+
+ENTRY = "from sslbench.cli import main; main()"
+
+
+def test_results_do_not_wrap_and_progress_draws_on_stderr(capsys):
+    long = "word " * 60
+    results().print(f"[yellow]dropped[/yellow] {long}")
+    with progress("{task.description}") as bar:
+        bar.advance(bar.add_task("counting", total=2), 2)
+    out = capsys.readouterr()
+    assert out.out == f"dropped {long}\n"  # one line, no markup codes
+    assert "counting" in out.err and "counting" not in out.out
+    with progress(enabled=False) as bar:
+        task = bar.add_task("silent", total=3)
+        bar.advance(task, 3)
+        assert bar.tasks[0].completed == 3
+    assert capsys.readouterr().err == ""
+
+
+def test_ingest_piped_keeps_stdout_for_results(tmp_path):
+    """``sslbench ingest ... | cat``: the bar on stderr, the table and the dropped lines unwrapped on stdout."""
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_ingest import make_log
+
+    log = tmp_path / "a-log-with-a-rather-long-name-so-that-a-wrapped-line-would-show.mcap"
+    _, ends, _ = make_log(log, episodes=2, attempts=2)
+    log.write_bytes(log.read_bytes()[: (ends[0] + ends[1]) // 2])
+    run = subprocess.run([sys.executable, "-c", ENTRY, "ingest", str(log), "--out", str(tmp_path / "d"),
+                          "--resolution", "32"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stderr
+    assert "ingest a-log" in run.stderr and "attempts" in run.stderr  # the progress bar
+    assert "ingest a-log" not in run.stdout
+    dropped = [line for line in run.stdout.splitlines() if line.startswith("dropped")]
+    assert dropped and all(len(line) > 80 and "truncated" in line for line in dropped)
+    assert "\x1b[" not in run.stdout  # no terminal codes in a pipe
+
+
+def test_stream_without_isatty_counts_as_a_pipe():
+    from sslbench.progress import _is_tty
+
+    assert not _is_tty(io.StringIO()) and not _is_tty(object())
