@@ -66,6 +66,7 @@ def test_roundtrip_exact_actions_and_rewards(tmp_path):
     store = DatasetStore.open(tmp_path / "data")
     assert store.shape == (RES, RES) and store.meta.source.cell == "c1" and store.meta.source.kind == "robot"
     assert store.meta.camera.intrinsics.width == 64
+    assert store.meta.projection.normal_smoothing == "bilateral"  # the default for a robot source
     intr, ext, _ = camera()
     i = 0
     for eps in expected:
@@ -78,7 +79,7 @@ def test_roundtrip_exact_actions_and_rewards(tmp_path):
             color_hm, height_hm = project(exp["color"], exp["depth"], intr, ext, BOUNDS, PS)
             assert np.array_equal(att.color, color_hm)
             assert np.abs(att.height - height_hm).max() < 1e-4
-            assert np.abs(att.normals - normals_from_height(height_hm, PS)).max() < 0.02
+            assert np.abs(att.normals - normals_from_height(height_hm, PS, store.meta.projection)).max() < 0.02
             assert np.allclose(att.gt_q, exp["gt_q"]) and np.allclose(att.gt_action, exp["gt_action"])
             assert att.extras["k"] == exp_index(exp, eps)
             i += 1
@@ -293,3 +294,22 @@ def test_read_ahead_keeps_order_and_raises_where_the_item_failed():
     assert next(it) == 0
     it.close()  # stops the worker: it makes at most a few items ahead
     assert len(made) < 10
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample"
+
+
+def test_sample_logs_of_the_simulator_still_ingest_to_the_same_data(tmp_path):
+    """The logs in datasets/sample/logs (written by the GraspLogger of format version 1) ingest to the
+    arrays of datasets/sample/sample.zarr, normals included: simulated data is not smoothed, and its
+    metadata has no projection entry."""
+    logs = sorted((SAMPLE / "logs").glob("episode_*.mcap"))
+    report = ingest_logs(logs, tmp_path / "again", resolution=64)
+    ref, new = DatasetStore.open(SAMPLE / "sample.zarr"), DatasetStore.open(tmp_path / "again")
+    assert report.complete and new.num_attempts == ref.num_attempts == 60
+    assert new.meta.projection is None and "projection" not in new.meta.model_dump(mode="json")
+    for i in range(ref.num_attempts):
+        a, b = ref.attempt(i), new.attempt(i)
+        for key in ("color", "height", "normals", "euler"):
+            assert np.array_equal(getattr(a, key), getattr(b, key)), (i, key)
+        assert a.pixel == b.pixel and a.reward == b.reward

@@ -87,3 +87,35 @@ def test_tilted_camera_sees_the_same_box_top():
     assert np.allclose(hhm[12:38, 21:29], 0.08, atol=1e-4)  # the top, seen obliquely
     assert tuple(chm[25, 25]) == (200, 10, 20)
     assert np.allclose(hhm[2:8, 40:60], 0.0, atol=1e-4)  # floor in front of the box
+
+
+def test_normal_smoothing_is_off_by_default_and_keeps_edges():
+    """Without a setting the normals are the height's central differences, bit for bit (the
+    simulator's data path); bilateral smoothing leaves a box's top and the floor flat up to its edges."""
+    from sslbench.dataset.schema import ProjectionMeta
+
+    rng = np.random.default_rng(0)
+    h = rng.normal(0.05, 0.002, (40, 50)).astype(np.float32)
+    dy, dx = np.gradient(h, PS)
+    inv = 1.0 / np.sqrt(dx * dx + dy * dy + 1.0)
+    plain = np.stack([-dx * inv, -dy * inv, inv], axis=-1).astype(np.float32)
+    assert np.array_equal(normals_from_height(h, PS), plain)
+    assert np.array_equal(normals_from_height(h, PS, ProjectionMeta()), plain)  # "none"
+    smooth = normals_from_height(h, PS, ProjectionMeta(normal_smoothing="bilateral"))
+    assert np.degrees(np.arccos(smooth[..., 2])).mean() < 0.5 * np.degrees(np.arccos(plain[..., 2])).mean()
+
+    intr, ext, box = scene()
+    _, height = project(*render(intr, ext, [box]), intr, ext, BOUNDS, PS)
+    bent = [np.degrees(np.arccos(normals_from_height(height, PS, ProjectionMeta(normal_smoothing=m))[..., 2])) > 5
+            for m in ("none", "bilateral")]
+    assert bent[0].any() and np.array_equal(bent[0], bent[1])  # the same cells (the step itself), no wider
+
+
+def test_bilateral_smoothing_meets_the_normal_error_target():
+    """The bench's tilted plane: 1 mm depth noise gives a median normal error of ~9 degrees as
+    projected and under 3 with smoothing; without noise smoothing costs nothing."""
+    from sslbench.ingest.bench import NORMAL_TARGET_DEG, normal_errors
+
+    assert np.median(normal_errors(1e-3, "none")) > 6.0
+    assert np.median(normal_errors(1e-3, "bilateral")) <= NORMAL_TARGET_DEG
+    assert np.median(normal_errors(0.0, "bilateral")) <= np.median(normal_errors(0.0, "none")) + 0.1

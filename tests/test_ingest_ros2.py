@@ -58,11 +58,15 @@ def transform_stamped(ns, parent, child, xyz, q):
 
 
 def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1, compressed=None,
-              tf=None, marker=None):
+              tf=None, marker=None, camera=None, scene=None, info_patch=None, grasp_point=None):
     """``compressed``: None (raw Image topics) or the colour codec ("png", "jpeg") of CompressedImage
     topics, with depth as compressedDepth png. ``tf``: TFMessages (lists of (parent, child, xyz, xyzw))
-    written on /tf_static; ``marker``: what the empty_bin marker carries instead of camera_extrinsics."""
-    intr, ext = look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
+    written on /tf_static; ``marker``: what the empty_bin marker carries instead of camera_extrinsics.
+    ``camera``: (intrinsics, extrinsics) instead of a 64x48 camera looking down; ``scene(rng)``: an
+    attempt's (color, depth) instead of random boxes; ``info_patch``: fields replacing CameraInfo's;
+    ``grasp_point``: every grasp's point instead of a random one."""
+    intr, ext = camera or look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
+    wd, ht = intr["width"], intr["height"]
     rng = np.random.default_rng(1)
     expected = []
     with open(path, "wb") as f:
@@ -83,25 +87,25 @@ def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=T
                 w.write_message("/cam/depth", s_jpg, {"header": header(ns + 1000), "format": fmt, "data": data},
                                 log_time=ns + 1000, publish_time=ns + 1000)
                 return
-            w.write_message("/cam/color", s_img, {"header": header(ns), "height": 48, "width": 64,
-                                                  "encoding": "bgr8", "is_bigendian": 0, "step": 64 * 3,
+            w.write_message("/cam/color", s_img, {"header": header(ns), "height": ht, "width": wd,
+                                                  "encoding": "bgr8", "is_bigendian": 0, "step": wd * 3,
                                                   "data": bgr.tobytes()}, log_time=ns, publish_time=ns)
             if depth_encoding == "16UC1":
-                raw, step = np.round(depth * 1000).astype("<u2"), 64 * 2
+                raw, step = np.round(depth * 1000).astype("<u2"), wd * 2
             else:
-                raw, step = depth.astype("<f4"), 64 * 4
-            w.write_message("/cam/depth", s_img, {"header": header(ns + 1000), "height": 48, "width": 64,
+                raw, step = depth.astype("<f4"), wd * 4
+            w.write_message("/cam/depth", s_img, {"header": header(ns + 1000), "height": ht, "width": wd,
                                                   "encoding": depth_encoding, "is_bigendian": 0, "step": step,
                                                   "data": raw.tobytes()}, log_time=ns + 1000, publish_time=ns + 1000)
 
         def grasp(obj, ns):
             w.write_message("/grasp/result", s_str, {"data": json.dumps(obj)}, log_time=ns, publish_time=ns)
 
-        info = {"header": header(t), "height": 48, "width": 64, "distortion_model": "plumb_bob", "d": [0.0] * 5,
+        info = {"header": header(t), "height": ht, "width": wd, "distortion_model": "plumb_bob", "d": [0.0] * 5,
                 "k": [intr["fx"], 0, intr["cx"], 0, intr["fy"], intr["cy"], 0, 0, 1],
                 "r": [1, 0, 0, 0, 1, 0, 0, 0, 1], "p": [intr["fx"], 0, intr["cx"], 0, 0, intr["fy"], intr["cy"], 0, 0, 0, 1, 0],
                 "binning_x": 0, "binning_y": 0,
-                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
+                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}, **(info_patch or {})}
         w.write_message("/cam/info", s_info, info, log_time=t, publish_time=t)
         if tf is not None:
             s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", TF_MESSAGE_MSGDEF)
@@ -117,10 +121,11 @@ def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=T
                    "bounds": BOUNDS.tolist(), "cell": "ros-cell"}, t0 + 2 * 10**8)
             for k in range(grasps):
                 ns = t0 + (k + 1) * 10**9
-                color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
+                color, depth = scene(rng) if scene else render(intr, ext, random_boxes(rng, 3, BOUNDS))
                 frame(color, depth, ns)
                 frame(*bg, ns + 3 * 10**7)  # a later frame (during the grasp) that must not be matched
                 point = [float(rng.uniform(0.02, 0.3)), float(rng.uniform(0.02, 0.3)), 0.01]
+                point = point if grasp_point is None else [float(v) for v in grasp_point]
                 euler = [float(v) for v in rng.uniform(-0.4, 0.4, 3)]
                 grasp({"event": "grasp", "stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9 + int(stamp_offset_s * 1e9)},
                        "grasp_point": point, "orientation": euler, "success": k % 2 == 0, "extras": {"k": k}},
@@ -302,3 +307,32 @@ def test_ros2_truncated_bag_keeps_complete_episodes(tmp_path):
     report = ingest_logs([bag], tmp_path / "d", resolution=RES, ros2_topics=TOPICS)
     assert report.episodes_added == 1 and report.attempts_added == 2
     assert report.dropped and report.exit_code == 1
+
+
+def test_ros2_robot_bag_smooths_normals_by_default(tmp_path):
+    """Noisy depth of a tilted plane (1 mm) from a robot bag: the dataset says bilateral smoothing in its
+    projection metadata and its normals are within 3 degrees (median); --normal-smoothing none gives the
+    noisy normals, and an existing dataset refuses a second kind."""
+    from sslbench.ingest.bench import NORMAL_TARGET_DEG, PLANE_BOUNDS, plane_frame
+
+    intr, ext, _, n = plane_frame(0.0)
+    frames = iter([plane_frame(1e-3, seed=k)[2] for k in range(2)])
+    bag = tmp_path / "plane.mcap"
+    write_bag(bag, depth_encoding="32FC1", grasps=1, camera=(intr, ext),
+              scene=lambda rng: (np.full((480, 640, 3), 128, np.uint8), next(frames)),
+              marker={"camera_extrinsics": ext.tolist(), "bounds": PLANE_BOUNDS.tolist()}, grasp_point=(0.0, 0.0, 0.1))
+    errors = {}
+    for how in ("auto", "none"):
+        out = tmp_path / how
+        report = ingest_logs([bag], out, resolution=128, bounds=PLANE_BOUNDS.tolist(), ros2_topics=TOPICS,
+                             normal_smoothing=how)
+        assert report.attempts_added == 1
+        store = DatasetStore.open(out)
+        normals = store.attempt(0).normals[4:-4, 4:-4]
+        errors[how] = float(np.median(np.degrees(np.arccos(np.clip(normals @ n, -1, 1)))))
+        assert (store.meta.projection is None) == (how == "none")
+    assert DatasetStore.open(tmp_path / "auto").meta.projection.normal_smoothing == "bilateral"
+    assert errors["auto"] <= NORMAL_TARGET_DEG < 6.0 < errors["none"]
+    with pytest.raises(UserError, match="smoothing 'bilateral'; --normal-smoothing none would mix"):
+        ingest_logs([bag], tmp_path / "auto", resolution=128, bounds=PLANE_BOUNDS.tolist(), ros2_topics=TOPICS,
+                    normal_smoothing="none")

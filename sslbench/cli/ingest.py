@@ -23,6 +23,9 @@ def ingest(
     topics: str = typer.Option(None, "--topics",
                                help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=...[,tf=/tf_static]"),
     tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
+    normal_smoothing: str = typer.Option("auto", "--normal-smoothing",
+                                         help="auto (bilateral for robot logs, none for simulated), bilateral or none; "
+                                              "an existing dataset keeps its own."),
 ) -> None:
     """Project camera frames to heightmaps and append complete episodes to the dataset (idempotent).
 
@@ -40,7 +43,8 @@ def ingest(
     if topics and not ros2:
         raise UserError("--topics is for ROS 2 bags; add --ros2")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
-                         ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance)
+                         ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance,
+                         normal_smoothing=normal_smoothing)
     console = results()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):

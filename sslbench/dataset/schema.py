@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from sslbench.config import StrictModel
 
@@ -95,6 +95,27 @@ class StorageMeta(StrictModel):
     zstd_level: int = Field(3, ge=1, le=9, description="Blosc/zstd level of every array")
 
 
+class ProjectionMeta(StrictModel):
+    """How ingest made the normals from the projected height (see ``sslbench.ingest.heightmap``).
+
+    ``normal_smoothing="bilateral"`` smooths the height (OpenCV's bilateral filter over a
+    ``smoothing_kernel_px`` disc, height differences weighted with ``smoothing_sigma_m``) before the
+    normals are taken; the stored height is the projected one either way. ``"none"``: normals of
+    the height as projected. A dataset without ``projection`` was made without smoothing.
+    """
+
+    normal_smoothing: Literal["none", "bilateral"] = "none"
+    smoothing_kernel_px: int = Field(5, ge=3, le=15, description="odd diameter of the filter, cells")
+    smoothing_sigma_m: float = Field(0.005, gt=0, le=0.1, description="height-difference scale, metres")
+
+    @field_validator("smoothing_kernel_px")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError("smoothing_kernel_px must be odd")
+        return v
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
@@ -119,6 +140,7 @@ class DatasetMeta(StrictModel):
     tool_version: str = Field(default_factory=_tool_version)
     noise: dict[str, Any] | None = None
     storage: StorageMeta = Field(default_factory=StorageMeta)
+    projection: ProjectionMeta | None = Field(None, description="normal smoothing; absent: none (stored only when set)")
 
     @field_validator("resolution")
     @classmethod
@@ -139,6 +161,14 @@ class DatasetMeta(StrictModel):
         if self.schema_version < 1:
             raise ValueError("schema_version must be >= 1")
         return self
+
+    @model_serializer(mode="wrap")
+    def _without_unset_projection(self, handler):
+        # datasets made before ``projection`` existed (and simulated ones) keep their bytes and fingerprint
+        data = handler(self)
+        if self.projection is None and isinstance(data, dict):
+            data.pop("projection", None)
+        return data
 
     @property
     def shape(self) -> tuple[int, int]:

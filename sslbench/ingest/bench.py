@@ -1,4 +1,10 @@
-"""Benchmark ``ingest.attempts_per_s``: GraspLogger log of synthetic 320x240 frames -> store at 128x128.
+"""Benchmarks of ingest: ``ingest.normal_error_deg`` (normals of noisy depth) and ``ingest.attempts_per_s``.
+
+``ingest.normal_error_deg``: the median angle between the normals ingest makes from a noisy depth
+frame of a tilted plane and the plane's normal, with the robot default (bilateral smoothing), at
+1 mm depth noise; the detail gives 2 mm and the figures without smoothing.
+
+``ingest.attempts_per_s``: GraspLogger log of synthetic 320x240 frames -> store at 128x128.
 
 The log holds boxes in a bin seen by a top-down camera, with 1 mm depth noise so that every frame is
 different (as a real camera's are). The figure is the whole ``ingest_logs`` call (hash, sequential
@@ -61,6 +67,55 @@ def read_and_project_rate(path: Path) -> float:
     return n / (time.perf_counter() - t0)
 
 
+#: The normal-error scene: a plane tilted by 20 degrees about y, 0.1 m above the floor at the centre,
+#: seen by a 640x480 camera (65 degrees across, as a RealSense D415) 0.7 m above the floor, projected
+#: into a 128x128 heightmap of a 0.4 m square bin.
+PLANE_TILT_DEG = 20.0
+PLANE_BOUNDS = np.array([[-0.2, 0.2], [-0.2, 0.2], [0.0, 0.3]])
+NORMAL_TARGET_DEG = 3.0
+
+
+def plane_frame(noise_m: float, seed: int = 0):
+    """``(intrinsics, extrinsics, depth, true normal)`` of the tilted plane with Gaussian depth noise."""
+    from sslbench.ingest.synthetic import look_down_camera
+
+    intr, ext = look_down_camera(640, 480, 65.0, (0.0, 0.0, 0.7))
+    tilt = np.deg2rad(PLANE_TILT_DEG)
+    n = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    u, v = np.meshgrid(np.arange(640, dtype=np.float64), np.arange(480, dtype=np.float64))
+    rays = np.stack([(u - intr["cx"]) / intr["fx"], (v - intr["cy"]) / intr["fy"], np.ones_like(u)], -1) @ ext[:3, :3].T
+    depth = (np.array([0.0, 0.0, 0.1]) - ext[:3, 3]) @ n / (rays @ n)  # z_cam = 1 rays: the parameter is depth
+    depth = depth + np.random.default_rng(seed).normal(0.0, noise_m, depth.shape)
+    return intr, ext, depth.astype(np.float32), n
+
+
+def normal_errors(noise_m: float, smoothing: str, seed: int = 0) -> np.ndarray:
+    """Angles (degrees) between the ingest's normals and the plane's, over the heightmap less a 4-cell
+    border, with ``smoothing`` "none" or "bilateral" (the defaults of ``ProjectionMeta``)."""
+    from sslbench.dataset.schema import ProjectionMeta
+    from sslbench.ingest.heightmap import normals_from_height, project
+
+    intr, ext, depth, n = plane_frame(noise_m, seed)
+    ps = float(PLANE_BOUNDS[0, 1] - PLANE_BOUNDS[0, 0]) / RESOLUTION
+    _, height = project(np.zeros(depth.shape + (3,), np.uint8), depth, intr, ext, PLANE_BOUNDS, ps)
+    normals = normals_from_height(height, ps, ProjectionMeta(normal_smoothing=smoothing))
+    return np.degrees(np.arccos(np.clip(normals @ n, -1.0, 1.0)))[4:-4, 4:-4]
+
+
+def normal_figure() -> Figure:
+    table = {(mm, how): normal_errors(mm * 1e-3, how) for mm in (1, 2) for how in ("bilateral", "none")}
+    med = {k: float(np.median(v)) for k, v in table.items()}
+    p90 = {k: float(np.percentile(v, 90)) for k, v in table.items()}
+    value = med[(1, "bilateral")]
+    return Figure("ingest.normal_error_deg", value, "deg", f"<= {NORMAL_TARGET_DEG:g} median at 1 mm depth noise",
+                  value <= NORMAL_TARGET_DEG,
+                  f"plane tilted {PLANE_TILT_DEG:g} deg, 640x480 camera at 0.7 m, {RESOLUTION}x{RESOLUTION} heightmap; "
+                  f"median (p90) bilateral 5x5: 1 mm {med[(1, 'bilateral')]:.1f} ({p90[(1, 'bilateral')]:.1f}), "
+                  f"2 mm {med[(2, 'bilateral')]:.1f} ({p90[(2, 'bilateral')]:.1f}); without smoothing: "
+                  f"1 mm {med[(1, 'none')]:.1f} ({p90[(1, 'none')]:.1f}), 2 mm {med[(2, 'none')]:.1f} "
+                  f"({p90[(2, 'none')]:.1f})")
+
+
 def run(quick: bool) -> list[Figure]:
     import zarr  # noqa: F401  (warm imports: the store's first use imports zarr and torch)
 
@@ -78,7 +133,7 @@ def run(quick: bool) -> list[Figure]:
         alone = read_and_project_rate(log)
         size_mb = log.stat().st_size / 1e6
     ok = report.attempts_added == n and rate >= TARGET
-    return [Figure("ingest.attempts_per_s", rate, "attempts/s", f">= {TARGET:g} at {RESOLUTION}x{RESOLUTION}", ok,
+    return [normal_figure(), Figure("ingest.attempts_per_s", rate, "attempts/s", f">= {TARGET:g} at {RESOLUTION}x{RESOLUTION}", ok,
                    f"{n} attempts of 320x240 frames in {episodes} episodes ({size_mb:.1f} MB log); "
                    f"{cpu_ms:.1f} ms CPU per attempt (all threads: read, project and store run in three); "
                    f"read+project alone (one thread) {alone:.0f}/s")]

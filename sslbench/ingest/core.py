@@ -27,7 +27,8 @@ import numpy as np
 
 from sslbench.errors import UserError
 from sslbench.geometry import world_to_pixel
-from sslbench.ingest.heightmap import camera_rays, heightmap_shape, normals_from_height, project
+from sslbench.ingest.heightmap import (SMOOTHING_METHODS, camera_rays, heightmap_shape, normals_from_height,
+                                       project)
 from sslbench.ingest.reader import Dropped, RawEpisode, SslbenchLog
 
 ATTR_KEY = "ingest"
@@ -155,8 +156,10 @@ def resample_map(values: np.ndarray, src_bounds, src_pixel_size: float, geo: Geo
     return np.ascontiguousarray(values[src_r[:, None], src_c[None, :]])
 
 
-def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: LogResult):
-    """The store :class:`~sslbench.dataset.Episode` of a raw episode; attempts outside the bounds are dropped."""
+def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: LogResult, projection=None):
+    """The store :class:`~sslbench.dataset.Episode` of a raw episode; attempts outside the bounds are dropped.
+
+    ``projection`` (the store's ``meta.projection``, None for none) says how normals are smoothed."""
     from sslbench.dataset import Attempt, Episode
 
     rays = camera_rays(log.camera.intrinsics, log.camera.extrinsics[:3, :3])
@@ -183,7 +186,7 @@ def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: Log
         extras = dict(ra.extras)
         extras.setdefault("grasp_point", [float(v) for v in ra.grasp_point])
         extras.setdefault("time_ns", int(ra.time_ns))
-        attempts.append(Attempt(color=color, height=height, normals=normals_from_height(height, geo.pixel_size),
+        attempts.append(Attempt(color=color, height=height, normals=normals_from_height(height, geo.pixel_size, projection),
                                 pixel=(int(row), int(col)), euler=ra.orientation.astype(np.float32),
                                 reward=int(bool(ra.success)), gt_q=gt_q, gt_action=gt_action, extras=extras))
     if outside:
@@ -193,7 +196,7 @@ def to_episode(raw: RawEpisode, log, geo: Geometry, source_log: str, result: Log
                    background_height=bg_height, attempts=attempts, source_log=source_log)
 
 
-def dataset_meta(log, geo: Geometry):
+def dataset_meta(log, geo: Geometry, projection=None):
     """The store's :class:`~sslbench.dataset.DatasetMeta` made from a log's metadata."""
     from sslbench.config import validate
     from sslbench.dataset import DatasetMeta
@@ -205,6 +208,8 @@ def dataset_meta(log, geo: Geometry):
             "camera": log.camera.to_dict(), "source": {k: source.get(k) for k in ("kind", "generator", "cell")},
             "object_set": list(m.get("object_set") or []), "noise": m.get("noise"),
             "storage": {"zstd_level": ZSTD_LEVEL}}
+    if projection is not None:
+        data["projection"] = projection.model_dump(mode="json")
     return validate(DatasetMeta, data, where=f"{log.path}: metadata")
 
 
@@ -233,11 +238,29 @@ class _Store:
             return geo
         return Geometry.of(bounds if bounds is not None else log.meta["bounds"], resolution, log.meta["pixel_size"])
 
-    def ensure(self, log, geo: Geometry):
+    def projection_for(self, log, requested: str):
+        """The normal smoothing for ``log`` (a ``ProjectionMeta``, or None for none): the store's when it
+        exists (``requested`` must agree unless "auto"); else ``requested``, where "auto" is bilateral
+        for a robot source and none for a simulated one (whose datasets stay as they were)."""
+        from sslbench.dataset.schema import ProjectionMeta
+
+        if self.store is not None:
+            have = self.store.meta.projection
+            method = "none" if have is None else have.normal_smoothing
+            if requested not in ("auto", method):
+                raise UserError(f"{self.out}: dataset's normals were made with smoothing {method!r}; "
+                                f"--normal-smoothing {requested} would mix two kinds: ingest into a new dataset")
+            return have
+        if requested == "auto":
+            kind = (log.meta.get("source") or {}).get("kind", "robot")
+            requested = "bilateral" if kind == "robot" else "none"
+        return None if requested == "none" else ProjectionMeta(normal_smoothing=requested)
+
+    def ensure(self, log, geo: Geometry, projection=None):
         if self.store is None:
             from sslbench.dataset import DatasetStore
 
-            self.store = DatasetStore.create(self.out, dataset_meta(log, geo))
+            self.store = DatasetStore.create(self.out, dataset_meta(log, geo, projection))
         return self.store
 
 
@@ -284,16 +307,20 @@ def expand_paths(paths: Sequence[str | os.PathLike]) -> list[Path]:
 def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike,
                 resolution: int | None = 128, bounds=None, allow_partial: bool = False,
                 ros2_topics: dict[str, str] | str | None = None, progress: bool = False,
-                tolerance_s: float = 0.05) -> IngestReport:
+                tolerance_s: float = 0.05, normal_smoothing: str = "auto") -> IngestReport:
     """Ingest MCAP logs (``ros2_topics``: ROS 2 bags with that topic mapping) into the store ``out``.
 
     ``resolution`` is the number of heightmap cells along the longer side of ``bounds`` (None: the
     log's own pixel size); ``bounds`` (``[[x0,x1],[y0,y1],[z0,z1]]`` or ``"x0,x1,y0,y1,z0,z1"``)
     overrides the log's. ``tolerance_s``: how far (seconds) a ROS 2 frame's stamp may be from its grasp's.
+    ``normal_smoothing``: "auto" (bilateral for robot logs, none for simulated ones; an existing
+    store's setting wins), "bilateral" or "none" (see :class:`~sslbench.dataset.schema.ProjectionMeta`).
     Returns an :class:`IngestReport`; raises :class:`UserError` on bad input.
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
+    if normal_smoothing not in ("auto",) + SMOOTHING_METHODS:
+        raise UserError(f"--normal-smoothing {normal_smoothing!r}: choose auto, {', '.join(SMOOTHING_METHODS)}")
     paths = expand_paths(paths)
     if isinstance(bounds, str):
         bounds = parse_bounds(bounds)
@@ -303,15 +330,19 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
         ros2_topics = parse_topics(ros2_topics)
     out = Path(out)
     target = _Store(out)
+    if target.store is not None:
+        target.projection_for(None, normal_smoothing)  # a setting that disagrees with the store's: refused first
     report = IngestReport(out, [], allow_partial)
     bar = _Bar(progress)
     with bar:
         for path in paths:
-            report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, tolerance_s, bar))
+            report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, tolerance_s, bar,
+                                           normal_smoothing))
     return report
 
 
-def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tolerance_s, bar) -> LogResult:
+def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tolerance_s, bar,
+                normal_smoothing: str = "auto") -> LogResult:
     digest = file_sha256(path)
     result = LogResult(str(path), digest)
     if target.store is not None:
@@ -322,6 +353,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
             return result
     log = open_log(path, ros2_topics, bounds, tolerance_s)
     geo = target.geometry_for(log, resolution, bounds)
+    projection = target.projection_for(log, normal_smoothing)
     ids: list[str] = []
     task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())
 
@@ -334,7 +366,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
             for raw in raws:
                 ep, drops = None, LogResult(result.path, result.sha256)
                 if raw.attempts and not (target.store is not None and target.store.has_episode(raw.episode_id)):
-                    ep = to_episode(raw, log, geo, str(path), drops)
+                    ep = to_episode(raw, log, geo, str(path), drops, projection)
                 yield raw, ep, drops.dropped
 
     with closing(read_ahead(projected())) as episodes:
@@ -348,11 +380,11 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
                 result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
                 continue
             if ep is None:  # (an episode id the log repeats): project it now
-                ep = to_episode(raw, log, geo, str(path), result)
+                ep = to_episode(raw, log, geo, str(path), result, projection)
             result.dropped.extend(drops)
             if not ep.attempts:
                 continue
-            _append(target, log, geo, ep, raw, result, ids)
+            _append(target, log, geo, ep, raw, result, ids, projection)
     result.dropped.extend(log.dropped)
     result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
@@ -360,8 +392,9 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
     return result
 
 
-def _append(target: _Store, log, geo: Geometry, ep, raw: RawEpisode, result: LogResult, ids: list[str]) -> None:
-    store = target.ensure(log, geo)
+def _append(target: _Store, log, geo: Geometry, ep, raw: RawEpisode, result: LogResult, ids: list[str],
+            projection=None) -> None:
+    store = target.ensure(log, geo, projection)
     ids.append(raw.episode_id)
     # the log's record goes in the same atomic write as the episode's committed counts
     store.append_episode(ep, user_attrs={ATTR_KEY: _records(store, result, ids, complete=False)})

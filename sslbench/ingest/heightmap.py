@@ -184,13 +184,39 @@ def project(color: np.ndarray, depth: np.ndarray, intrinsics: Mapping[str, float
     return projector(intrinsics, extrinsics, bounds, pixel_size)(color, depth)
 
 
-def normals_from_height(height: np.ndarray, pixel_size: float) -> np.ndarray:
+#: Normal smoothing methods (``DatasetMeta.projection.normal_smoothing``).
+SMOOTHING_METHODS = ("none", "bilateral")
+
+
+def smooth_height(height: np.ndarray, kernel_px: int = 5, sigma_m: float = 0.005) -> np.ndarray:
+    """Edge-preserving smoothing of a heightmap: OpenCV's bilateral filter over a ``kernel_px`` disc.
+
+    Each cell becomes the mean of the cells within ``kernel_px // 2`` of it, weighted by
+    ``exp(-dh^2 / (2 sigma_m^2))`` of their height difference ``dh`` (and nearly uniformly in
+    space), so sensor noise of a few millimetres averages out while a step of a centimetre or more
+    (an object's edge) is left sharp.
+    """
+    h = np.ascontiguousarray(height, dtype=np.float32)
+    if min(h.shape) < 2:
+        return h.copy()
+    return cv2.bilateralFilter(h, int(kernel_px), float(sigma_m), float(kernel_px))
+
+
+def normals_from_height(height: np.ndarray, pixel_size: float, smoothing=None) -> np.ndarray:
     """Unit surface normals ``(H, W, 3)`` float32, z up, from a heightmap (central differences).
 
     Columns are world +x and rows world +y, so ``n ~ (-dh/dx, -dh/dy, 1)`` with
-    ``dh/dx = d height / d col / pixel_size``.
+    ``dh/dx = d height / d col / pixel_size``. ``smoothing`` (a dataset's ``meta.projection``:
+    ``normal_smoothing``, ``smoothing_kernel_px``, ``smoothing_sigma_m``) first smooths the height
+    with :func:`smooth_height` when its method is ``"bilateral"``; None or ``"none"``: the normals
+    of the height as it is (what the simulator's policies use).
     """
     h = np.asarray(height, dtype=np.float32)
+    method = getattr(smoothing, "normal_smoothing", "none") if smoothing is not None else "none"
+    if method not in SMOOTHING_METHODS:
+        raise UserError(f"normal smoothing {method!r} is not one of {', '.join(SMOOTHING_METHODS)}")
+    if method == "bilateral":
+        h = smooth_height(h, smoothing.smoothing_kernel_px, smoothing.smoothing_sigma_m)
     if min(h.shape) < 2:
         return np.broadcast_to(np.array([0, 0, 1], np.float32), h.shape + (3,)).copy()
     dy, dx = np.gradient(h, pixel_size)
