@@ -336,3 +336,61 @@ def test_ros2_robot_bag_smooths_normals_by_default(tmp_path):
     with pytest.raises(UserError, match="smoothing 'bilateral'; --normal-smoothing none would mix"):
         ingest_logs([bag], tmp_path / "auto", resolution=128, bounds=PLANE_BOUNDS.tolist(), ros2_topics=TOPICS,
                     normal_smoothing="none")
+
+
+def distorted_camera():
+    """A 160x120 camera with plumb_bob distortion: its raw K, D and the rectified camera P (a different
+    focal length, as cameras calibrate), and each raw pixel's normalized ray."""
+    intr_p, ext = look_down_camera(160, 120, 60.0, (0.16, 0.16, 0.6))
+    k = np.array([[intr_p["fx"] * 1.08, 0, 81.0], [0, intr_p["fx"] * 1.08, 58.5], [0, 0, 1]])
+    d = np.array([-0.28, 0.09, 0.001, -0.0015, 0.0])
+    u, v = np.meshgrid(np.arange(160, dtype=np.float64), np.arange(120, dtype=np.float64))
+    rays = cv2.undistortPoints(np.stack([u, v], -1).reshape(-1, 1, 2), k, d).reshape(120, 160, 2)
+    p = [intr_p["fx"], 0, intr_p["cx"], 0, 0, intr_p["fy"], intr_p["cy"], 0, 0, 0, 1, 0]
+    info = {"distortion_model": "plumb_bob", "d": d.tolist(), "k": k.ravel().tolist(), "p": p}
+    return intr_p, ext, rays, info
+
+
+def test_ros2_camera_from_p_and_raw_frames_undistorted(tmp_path):
+    """Raw frames of a lens with distortion (rendered through K, D) are undistorted into the camera P:
+    the heightmaps are those of a pinhole camera P seeing the same boxes; read as if they were
+    rectified (--rectified yes) they are not. Rectified frames with P != K take fx from P."""
+    intr_p, ext, rays, info = distorted_camera()
+    boxes = []
+
+    def raw_scene(rng):
+        boxes.append(random_boxes(rng, 3, BOUNDS))
+        return render(intr_p, ext, boxes[-1], pixel_rays=rays)
+
+    bag = tmp_path / "raw.mcap"
+    write_bag(bag, grasps=2, camera=(intr_p, ext), scene=raw_scene, info_patch=info, depth_encoding="32FC1")
+    errors = {}
+    for how in ("auto", "yes"):
+        raw = Ros2Bag(bag, TOPICS, rectified=how)
+        assert raw.camera.fx == pytest.approx(intr_p["fx"])  # P either way
+        report = ingest_logs([bag], tmp_path / how, resolution=64, ros2_topics=TOPICS, rectified=how)
+        store = DatasetStore.open(tmp_path / how)
+        assert report.attempts_added == 2
+        ps = store.meta.pixel_size
+        errors[how] = []
+        for i, bx in enumerate(boxes[:2]):
+            _, want = project(*render(intr_p, ext, bx), intr_p, ext, BOUNDS, ps)
+            errors[how].append(np.mean(np.abs(store.attempt(i).height - want) > 3e-3))
+    assert max(errors["auto"]) < 0.02 and min(errors["yes"]) > 3 * max(errors["auto"]), errors
+
+    rect = tmp_path / "rect.mcap"
+    write_bag(rect, grasps=1, camera=(intr_p, ext), info_patch={"k": info["k"], "p": info["p"]})
+    assert Ros2Bag(rect, TOPICS).camera.fx == pytest.approx(intr_p["fx"])  # not K's 8 % longer focal length
+
+
+@pytest.mark.parametrize("patch,message", [
+    ({"distortion_model": "fancy_lens", "d": [0.1, 0, 0, 0, 0]}, "distortion model 'fancy_lens' cannot be undistorted"),
+    ({"p": [100.0, 0, 32, -5.0, 0, 100.0, 24, 0, 0, 0, 1, 0]}, "stereo baseline"),
+    ({"binning_x": 2}, "binning"),
+])
+def test_ros2_camera_info_refusals_are_one_line(tmp_path, patch, message):
+    bag = tmp_path / "bad.mcap"
+    write_bag(bag, grasps=1, info_patch=patch)
+    with pytest.raises(UserError, match=message) as info:
+        Ros2Bag(bag, TOPICS)
+    assert "\n" not in str(info.value) and "/cam/info at t=" in str(info.value)

@@ -26,6 +26,9 @@ def ingest(
     normal_smoothing: str = typer.Option("auto", "--normal-smoothing",
                                          help="auto (bilateral for robot logs, none for simulated), bilateral or none; "
                                               "an existing dataset keeps its own."),
+    rectified: str = typer.Option("auto", "--rectified",
+                                  help="ROS 2: yes (frames are rectified: camera from P), no (raw: undistorted with "
+                                       "K, D), auto (yes when D is zero or the topic name has 'rect')."),
 ) -> None:
     """Project camera frames to heightmaps and append complete episodes to the dataset (idempotent).
 
@@ -44,7 +47,7 @@ def ingest(
         raise UserError("--topics is for ROS 2 bags; add --ros2")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
                          ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance,
-                         normal_smoothing=normal_smoothing)
+                         normal_smoothing=normal_smoothing, rectified=rectified)
     console = results()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):

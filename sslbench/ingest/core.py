@@ -278,11 +278,11 @@ def _record(store, result: LogResult, episode_ids: list[str], complete: bool) ->
     store.set_attr(ATTR_KEY, _records(store, result, episode_ids, complete))
 
 
-def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s: float):
+def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s: float, rectified: str = "auto"):
     if ros2_topics is not None:
         from sslbench.ingest.ros2 import Ros2Bag
 
-        return Ros2Bag(path, ros2_topics, bounds=bounds, tolerance_s=tolerance_s)
+        return Ros2Bag(path, ros2_topics, bounds=bounds, tolerance_s=tolerance_s, rectified=rectified)
     return SslbenchLog(path)
 
 
@@ -307,7 +307,7 @@ def expand_paths(paths: Sequence[str | os.PathLike]) -> list[Path]:
 def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str | os.PathLike,
                 resolution: int | None = 128, bounds=None, allow_partial: bool = False,
                 ros2_topics: dict[str, str] | str | None = None, progress: bool = False,
-                tolerance_s: float = 0.05, normal_smoothing: str = "auto") -> IngestReport:
+                tolerance_s: float = 0.05, normal_smoothing: str = "auto", rectified: str = "auto") -> IngestReport:
     """Ingest MCAP logs (``ros2_topics``: ROS 2 bags with that topic mapping) into the store ``out``.
 
     ``resolution`` is the number of heightmap cells along the longer side of ``bounds`` (None: the
@@ -315,6 +315,8 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
     overrides the log's. ``tolerance_s``: how far (seconds) a ROS 2 frame's stamp may be from its grasp's.
     ``normal_smoothing``: "auto" (bilateral for robot logs, none for simulated ones; an existing
     store's setting wins), "bilateral" or "none" (see :class:`~sslbench.dataset.schema.ProjectionMeta`).
+    ``rectified`` (ROS 2): "auto", "yes" or "no": whether the image topics carry rectified frames
+    (:func:`sslbench.ingest.ros2.camera_model`).
     Returns an :class:`IngestReport`; raises :class:`UserError` on bad input.
     """
     if isinstance(paths, (str, os.PathLike)):
@@ -337,12 +339,12 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
     with bar:
         for path in paths:
             report.logs.append(_ingest_one(path, target, resolution, bounds, ros2_topics, tolerance_s, bar,
-                                           normal_smoothing))
+                                           normal_smoothing, rectified))
     return report
 
 
 def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tolerance_s, bar,
-                normal_smoothing: str = "auto") -> LogResult:
+                normal_smoothing: str = "auto", rectified: str = "auto") -> LogResult:
     digest = file_sha256(path)
     result = LogResult(str(path), digest)
     if target.store is not None:
@@ -351,7 +353,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
             result.already_ingested = True
             result.episodes_skipped = len(known.get("episodes", []))
             return result
-    log = open_log(path, ros2_topics, bounds, tolerance_s)
+    log = open_log(path, ros2_topics, bounds, tolerance_s, rectified)
     geo = target.geometry_for(log, resolution, bounds)
     projection = target.projection_for(log, normal_smoothing)
     ids: list[str] = []

@@ -10,7 +10,8 @@ Topic mapping (``--topics color=...,depth=...,info=...,grasp=...``):
   PNG holds quantized inverse depth, ``depth = a / (v - b)`` with ``(a, b)`` from the 12-byte header
   before the PNG, ``v = 0`` missing) or a lossless 16-bit PNG in millimetres; aligned to colour.
   Lossy depth (JPEG) and RVL-coded compressedDepth are refused with a one-line error;
-* ``info``: ``sensor_msgs/msg/CameraInfo`` (the first message gives the intrinsics, from ``k``);
+* ``info``: ``sensor_msgs/msg/CameraInfo``: the first message gives the camera (:func:`camera_model`):
+  rectified frames use ``P``; raw frames with distortion are undistorted with OpenCV into ``P``;
 * ``tf`` (optional): ``tf2_msgs/msg/TFMessage``, usually ``/tf_static``: the camera's extrinsics
   when no marker message gives ``camera_extrinsics``. The camera frame is the CameraInfo's
   ``header.frame_id`` (an optical frame: x right, y down, z forward, as OpenCV); the world frame is
@@ -146,6 +147,99 @@ def decode_ros_compressed(buf: bytes, fmt: str, role: str, at: str) -> np.ndarra
     return img.astype(np.float32) * np.float32(1e-3)
 
 
+#: CameraInfo distortion models that can be undistorted (OpenCV's pinhole and fisheye models).
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+RECTIFIED_CHOICES = ("auto", "yes", "no")
+
+
+@dataclass
+class CameraModel:
+    """The pinhole camera of the frames sslbench projects, from a ``sensor_msgs/CameraInfo``.
+
+    ROS (and Foxglove) define ``P`` as the camera matrix of the *rectified* image and ``K``, ``D``
+    as the model of the raw one. Rectified frames are used as they are, with ``fx, fy, cx, cy`` from
+    ``P``; raw frames with distortion are undistorted with OpenCV into that same rectified image
+    (``maps``: colour bilinear, depth nearest so that no depth is made up between an object and the
+    floor). The rectified camera is the CameraInfo frame turned by ``R`` (identity for one camera):
+    ``rotation`` is ``R`` transposed, applied to the extrinsics.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    rotation: np.ndarray
+    maps: tuple | None = None  # (map_x, map_y) float32 of cv2.remap, or None: frames used as they are
+    how: str = ""
+
+    def extrinsics(self, camera_to_world: np.ndarray) -> np.ndarray:
+        """Camera-to-world of the rectified camera, from that of the CameraInfo frame."""
+        rot = np.eye(4)
+        rot[:3, :3] = self.rotation
+        return np.asarray(camera_to_world, dtype=np.float64) @ rot
+
+    def frame(self, color: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.maps is None:
+            return color, depth
+        import cv2
+
+        mx, my = self.maps
+        return (cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
+                cv2.remap(depth, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT))
+
+
+def camera_model(info, image_topic: str, rectified: str, at: str) -> CameraModel:
+    """The :class:`CameraModel` of a decoded CameraInfo for frames on ``image_topic``.
+
+    ``rectified``: "yes" (the frames are rectified: use ``P``), "no" (raw frames: undistort with
+    ``K``, ``D``), "auto": rectified when ``D`` is all zero or the topic's name says ``rect`` (as
+    image_proc's ``image_rect`` topics do), else raw.
+    """
+    import cv2
+
+    if rectified not in RECTIFIED_CHOICES:
+        raise UserError(f"--rectified {rectified!r}: choose {', '.join(RECTIFIED_CHOICES)}")
+    w, h = int(info.width), int(info.height)
+    k = np.asarray([float(v) for v in info.k], dtype=np.float64).reshape(3, 3)
+    d = np.asarray([float(v) for v in info.d], dtype=np.float64)
+    r = np.asarray([float(v) for v in info.r], dtype=np.float64).reshape(3, 3)
+    p = np.asarray([float(v) for v in info.p], dtype=np.float64).reshape(3, 4)
+    if not np.any(r):
+        r = np.eye(3)  # an unset R (all zeros) means no rectification
+    if max(int(info.binning_x), int(info.binning_y)) > 1 or int(info.roi.width) or int(info.roi.height):
+        raise UserError(f"{at}: CameraInfo with binning ({info.binning_x}x{info.binning_y}) or a region of interest "
+                        "is not supported; record full-resolution frames")
+    if not np.any(p[:, :3]):
+        if not np.any(k):
+            raise UserError(f"{at}: CameraInfo has neither P nor K (an uncalibrated camera)")
+        p = np.hstack([k, np.zeros((3, 1))])  # no P: the camera matrix is K
+    if abs(p[0, 3]) > 1e-9 or abs(p[1, 3]) > 1e-9:
+        raise UserError(f"{at}: CameraInfo's P has a stereo baseline (Tx={p[0, 3]:g}, Ty={p[1, 3]:g}); use the "
+                        "left (or a single) camera's frames")
+    new = p[:, :3]
+    distorted = bool(np.any(d != 0))
+    is_rect = rectified == "yes" or (rectified == "auto" and (not distorted or "rect" in image_topic.lower()))
+    maps, how = None, "rectified frames, camera matrix from P"
+    if not is_rect and distorted:
+        model = str(info.distortion_model)
+        if model not in DISTORTION_MODELS:
+            raise UserError(f"{at}: distortion model {model!r} cannot be undistorted (supported: "
+                            f"{', '.join(DISTORTION_MODELS)}); record rectified frames (image_proc's image_rect)")
+        if model == "equidistant":
+            if d.size < 4:
+                raise UserError(f"{at}: equidistant distortion needs 4 coefficients, got {d.size}")
+            maps = cv2.fisheye.initUndistortRectifyMap(k, d[:4], r, new, (w, h), cv2.CV_32FC1)
+        else:
+            maps = cv2.initUndistortRectifyMap(k, d, r, new, (w, h), cv2.CV_32FC1)
+        how = f"raw frames undistorted ({model}, K and D) into the rectified camera P"
+    elif not is_rect:
+        how = "raw frames without distortion, camera matrix from P"
+    return CameraModel(w, h, float(new[0, 0]), float(new[1, 1]), float(new[0, 2]), float(new[1, 2]), r.T.copy(),
+                       maps, how)
+
+
 def _transform(t) -> np.ndarray:
     """A geometry_msgs/Transform as a 4x4 matrix (the child frame's pose in the parent frame)."""
     from sslbench.geometry import quaternion_to_matrix
@@ -240,13 +334,17 @@ class _Best:
 class Ros2Bag:
     """A ROS 2 bag read through a topic mapping; same interface as :class:`SslbenchLog`."""
 
-    def __init__(self, path, topics: dict[str, str] | str, bounds=None, tolerance_s: float = DEFAULT_TOLERANCE_S):
+    def __init__(self, path, topics: dict[str, str] | str, bounds=None, tolerance_s: float = DEFAULT_TOLERANCE_S,
+                 rectified: str = "auto"):
         from mcap.records import Schema
         from mcap_ros2.decoder import DecoderFactory
 
         self.path = Path(path)
         self.topics = parse_topics(topics)
         self.tolerance_ns = int(round(float(tolerance_s) * 1e9))
+        if rectified not in RECTIFIED_CHOICES:
+            raise UserError(f"--rectified {rectified!r}: choose {', '.join(RECTIFIED_CHOICES)}")
+        self.rectified = rectified
         self.scan = McapScan(self.path)
         present = self.scan.topics()
         for role, topic in self.topics.items():
@@ -336,9 +434,9 @@ class Ros2Bag:
         if bounds is None:
             raise UserError(f"{self.path}: the bag gives no workspace bounds; pass --bounds x0,x1,y0,y1,z0,z1")
         dec, at = info
-        k = [float(v) for v in dec.k]
-        self.camera = CameraInfo(int(dec.width), int(dec.height), k[0], k[4], k[2], k[5],
-                                 extrinsics=extrinsics)
+        self.model = camera_model(dec, self.topics["color"], self.rectified, at)
+        m = self.model
+        self.camera = CameraInfo(m.width, m.height, m.fx, m.fy, m.cx, m.cy, extrinsics=m.extrinsics(extrinsics))
         b = np.asarray(bounds, dtype=np.float64)
         ps = float(meta.get("pixel_size") or max(b[0, 1] - b[0, 0], b[1, 1] - b[1, 0]) / 128)
         self.meta = {"camera": self.camera.to_dict(), "cell": meta.get("cell"), "bounds": b.tolist(),
@@ -417,8 +515,8 @@ class Ros2Bag:
             how = (f"within {self.tolerance_ns / 1e9:g} s of stamp {event.target_ns / 1e9:.6f} s"
                    if event.target_ns is not None else "before it")
             raise UserError(f"{event.at}: no frame on {', '.join(missing)} {how}")
-        return Frame(self._frame_array(got["color"].msg, "color", got["color"].at),
-                     self._frame_array(got["depth"].msg, "depth", got["depth"].at))
+        return Frame(*self.model.frame(self._frame_array(got["color"].msg, "color", got["color"].at),
+                                       self._frame_array(got["depth"].msg, "depth", got["depth"].at)))
 
     def episodes(self) -> Iterator[RawEpisode]:
         best = self._match_frames()

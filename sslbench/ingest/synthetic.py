@@ -56,12 +56,18 @@ def random_boxes(rng: np.random.Generator, n: int, bounds, size=(0.03, 0.08), ta
 
 
 def render(intrinsics: dict, extrinsics, boxes: list[dict], floor_z: float = 0.0,
-           floor_color=(90, 90, 90)) -> tuple[np.ndarray, np.ndarray]:
-    """``(color uint8 (h,w,3), depth float32 metres (h,w))`` of the boxes on the floor."""
+           floor_color=(90, 90, 90), pixel_rays: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(color uint8 (h,w,3), depth float32 metres (h,w))`` of the boxes on the floor.
+
+    ``pixel_rays`` ``(h, w, 2)``: each pixel's normalized image coordinates ``(x/z, y/z)`` instead of
+    the pinhole's (a lens with distortion: ``cv2.undistortPoints`` of the pixel grid)."""
     w, h = intrinsics["width"], intrinsics["height"]
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    ray_cam = np.stack([(u - intrinsics["cx"]) / intrinsics["fx"], (v - intrinsics["cy"]) / intrinsics["fy"],
-                        np.ones_like(u)], axis=-1)  # z_cam = 1: the ray parameter is the depth
+    if pixel_rays is None:
+        xy = np.stack([(u - intrinsics["cx"]) / intrinsics["fx"], (v - intrinsics["cy"]) / intrinsics["fy"]], -1)
+    else:
+        xy = np.asarray(pixel_rays, dtype=np.float64)
+    ray_cam = np.concatenate([xy, np.ones_like(u)[..., None]], axis=-1)  # z_cam = 1: the ray parameter is the depth
     t = np.asarray(extrinsics, dtype=np.float64)
     d = ray_cam @ t[:3, :3].T
     o = t[:3, 3]
