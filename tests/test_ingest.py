@@ -313,3 +313,73 @@ def test_sample_logs_of_the_simulator_still_ingest_to_the_same_data(tmp_path):
         for key in ("color", "height", "normals", "euler"):
             assert np.array_equal(getattr(a, key), getattr(b, key)), (i, key)
         assert a.pixel == b.pixel and a.reward == b.reward
+
+
+def test_truncation_counts_the_attempts_it_saw(tmp_path):
+    """Cut anywhere, the ingest reports as lost every attempt record it could still read, the readable
+    part of the cut-off chunk included (a 320x240 log has a few chunks per episode): the attempts
+    added and reported lost grow with the cut, never fall below what mcap's own reader sees of the
+    cut file, never exceed what was logged, and inside a chunk they count more than whole chunks hold."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    from sslbench.ingest.synthetic import look_down_camera as ldc
+
+    intr, ext = ldc(320, 240, 60.0, (0.16, 0.16, 0.6))
+    rng = np.random.default_rng(0)
+    path = tmp_path / "big.mcap"
+    with L.GraspLogger(path, camera=L.CameraInfo(**intr, extrinsics=ext), bounds=BOUNDS, pixel_size=0.01) as log:
+        for _ in range(2):
+            log.begin_episode(*render(intr, ext, []))
+            for _ in range(5):
+                color, depth = render(intr, ext, random_boxes(rng, 3, BOUNDS))
+                log.attempt(color, depth + rng.normal(0, 1e-3, depth.shape).astype(np.float32),
+                            [0.1, 0.1, 0.0], [0.0, 0.0, 0.0], True)
+            log.end_episode()
+    data = path.read_bytes()
+
+    def whole_chunk_attempts(p):
+        n, topics = 0, {}
+        try:
+            with open(p, "rb") as f:
+                for r in StreamReader(f).records:
+                    if isinstance(r, Channel):
+                        topics[r.id] = r.topic
+                    elif isinstance(r, Message) and topics.get(r.channel_id) == L.TOPIC_ATTEMPT:
+                        n += 1
+        except Exception:  # the cut: mcap's reader stops there
+            pass
+        return n
+
+    seen, more = [], 0
+    for frac in (0.2, 0.3, 0.45, 0.6, 0.75, 0.95):
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        report = ingest_logs([cut], tmp_path / f"d{frac}", resolution=RES)
+        total = report.attempts_added + report.attempts_dropped
+        assert whole_chunk_attempts(cut) <= total <= 10 and report.exit_code == 1
+        assert all("truncated" in d.reason for d in report.dropped)
+        more += total > whole_chunk_attempts(cut)
+        seen.append(total)
+    assert seen == sorted(seen) and seen[-1] >= 9 and more >= 3, seen
+
+
+def test_attempt_without_its_frame_is_counted_as_lost(tmp_path):
+    """A damaged chunk that held an attempt's frame, then a cut: the attempt record still counts."""
+    intr, ext, cam = camera()
+    path = tmp_path / "c.mcap"
+    log = L.GraspLogger(path, camera=cam, bounds=BOUNDS, pixel_size=PS, chunk_size=1)  # a chunk per message
+    log.begin_episode(*render(intr, ext, []))
+    offsets = []
+    for k in range(4):
+        before = log._file.tell()
+        log.attempt(*render(intr, ext, []), [0.1, 0.1, 0.0], [0.0, 0.0, 0.0], True)
+        offsets.append((before, log._file.tell()))
+    log._file.flush()
+    data = bytearray(path.read_bytes())
+    start = offsets[1][0]
+    data[start + 60:start + 80] = b"\xff" * 20  # inside attempt 1's colour frame chunk
+    (tmp_path / "bad.mcap").write_bytes(bytes(data[: offsets[3][1] + 5]))
+    report = ingest_logs([tmp_path / "bad.mcap"], tmp_path / "d", resolution=RES)
+    assert report.attempts_dropped == 4, report.dropped
+    log.close()

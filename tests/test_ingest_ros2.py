@@ -1,6 +1,7 @@
 """A ROS 2 bag written with mcap-ros2-support's writer (full ros2msg schemas, as ``ros2 bag record``
 writes them) ingests: frames matched by stamp, bgr8 / 16UC1 mm / 32FC1 m decoded, markers honoured."""
 
+import contextlib
 import json
 import struct
 
@@ -58,19 +59,20 @@ def transform_stamped(ns, parent, child, xyz, q):
 
 
 def write_bag(path, depth_encoding="16UC1", grasps=3, stamp_offset_s=0.01, end=True, episodes=1, compressed=None,
-              tf=None, marker=None, camera=None, scene=None, info_patch=None, grasp_point=None):
+              tf=None, marker=None, camera=None, scene=None, info_patch=None, grasp_point=None, writer=None):
     """``compressed``: None (raw Image topics) or the colour codec ("png", "jpeg") of CompressedImage
     topics, with depth as compressedDepth png. ``tf``: TFMessages (lists of (parent, child, xyz, xyzw))
     written on /tf_static; ``marker``: what the empty_bin marker carries instead of camera_extrinsics.
     ``camera``: (intrinsics, extrinsics) instead of a 64x48 camera looking down; ``scene(rng)``: an
     attempt's (color, depth) instead of random boxes; ``info_patch``: fields replacing CameraInfo's;
-    ``grasp_point``: every grasp's point instead of a random one."""
+    ``grasp_point``: every grasp's point instead of a random one; ``writer``: what to write with
+    instead of an mcap_ros2 Writer on ``path`` (a :class:`SplitWriter`)."""
     intr, ext = camera or look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))
     wd, ht = intr["width"], intr["height"]
     rng = np.random.default_rng(1)
     expected = []
-    with open(path, "wb") as f:
-        w = Writer(f, chunk_size=4096)
+    with (open(path, "wb") if writer is None else contextlib.nullcontext()) as f:
+        w = writer or Writer(f, chunk_size=4096)
         s_jpg = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED) if compressed else None
         s_img, s_info, s_str = (w.register_msgdef("sensor_msgs/msg/Image", IMAGE),
                                 w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO),
@@ -394,3 +396,179 @@ def test_ros2_camera_info_refusals_are_one_line(tmp_path, patch, message):
     with pytest.raises(UserError, match=message) as info:
         Ros2Bag(bag, TOPICS)
     assert "\n" not in str(info.value) and "/cam/info at t=" in str(info.value)
+
+
+class SplitWriter:
+    """What ``ros2 bag record --max-bag-size`` writes: a new MCAP file (schemas registered again)
+    every ``every`` messages, ``rosbag2_0.mcap``, ``rosbag2_1.mcap``, ..., each by mcap_ros2's Writer."""
+
+    def __init__(self, directory, every):
+        self.dir, self.every, self.defs, self.names = directory, every, {}, []
+        directory.mkdir(parents=True, exist_ok=True)
+        self._open()
+
+    def _open(self):
+        self.names.append(f"rosbag2_{len(self.names)}.mcap")
+        self.file = open(self.dir / self.names[-1], "wb")
+        self.w = Writer(self.file, chunk_size=4096)
+        self.ids = {n: self.w.register_msgdef(n, t) for n, t in self.defs.items()}
+        self.count = 0
+
+    def register_msgdef(self, name, text):
+        self.defs[name] = text
+        self.ids[name] = self.w.register_msgdef(name, text)
+        return name
+
+    def write_message(self, topic, schema, msg, log_time, publish_time):
+        if self.count >= self.every:
+            self.w.finish()
+            self.file.close()
+            self._open()
+        self.w.write_message(topic, self.ids[schema], msg, log_time=log_time, publish_time=publish_time)
+        self.count += 1
+
+    def finish(self):
+        self.w.finish()
+        self.file.close()
+
+    def metadata_yaml(self):
+        import yaml
+
+        info = {"rosbag2_bagfile_information": {"version": 5, "storage_identifier": "mcap",
+                                                "relative_file_paths": self.names}}
+        (self.dir / "metadata.yaml").write_text(yaml.safe_dump(info))
+
+
+def test_split_bag_directory_reads_as_one_bag(tmp_path):
+    """A bag split into 14 files (/tf_static and the camera info only in the first, episodes running
+    across splits) gives the dataset of the same bag in one file, with and without metadata.yaml."""
+    from sslbench.ingest.bagfiles import bag_files
+
+    whole = tmp_path / "whole.mcap"
+    _, _, ext = write_bag(whole, grasps=3, episodes=2, tf=[camera_tf(ext_of_write_bag())], marker={})
+    split = SplitWriter(tmp_path / "split", every=3)
+    write_bag(None, grasps=3, episodes=2, tf=[camera_tf(ext)], marker={}, writer=split)
+    assert len(split.names) == 14
+    files, storage = bag_files(tmp_path / "split")
+    assert [f.name for f in files] == split.names and storage == "mcap"  # rosbag2_2 before rosbag2_10
+    assert sorted(split.names) != split.names
+    topics = TOPICS + ",tf=/tf_static"
+    ref = ingest_logs([whole], tmp_path / "ref", resolution=RES, ros2_topics=topics)
+    assert ref.complete and ref.attempts_added == 6
+    for variant in ("natural order", "metadata.yaml"):
+        if variant == "metadata.yaml":
+            split.metadata_yaml()
+        out = tmp_path / variant.replace(" ", "_")
+        report = ingest_logs([tmp_path / "split"], out, resolution=RES, ros2_topics=topics)
+        assert report.complete and report.attempts_added == 6 and report.episodes_added == 2, variant
+        a, b = DatasetStore.open(tmp_path / "ref"), DatasetStore.open(out)
+        for i in range(6):
+            assert np.array_equal(a.attempt(i).height, b.attempt(i).height)
+            assert a.attempt(i).pixel == b.attempt(i).pixel
+        assert ingest_logs([tmp_path / "split"], out, resolution=RES, ros2_topics=topics).attempts_added == 0
+    (tmp_path / "split" / "rosbag2_5.mcap").unlink()
+    with pytest.raises(UserError, match="lists rosbag2_5.mcap, which the directory lacks"):
+        ingest_logs([tmp_path / "split"], tmp_path / "x", resolution=RES, ros2_topics=topics)
+
+
+def ext_of_write_bag():
+    return look_down_camera(64, 48, 60.0, (0.16, 0.16, 0.6))[1]
+
+
+def mcap_to_db3(src, dst):
+    """``ros2 bag convert`` to SQLite, done by rosbags: every message of the MCAP bag, as raw CDR,
+    into a rosbag2 SQLite bag (directory with metadata.yaml) written by rosbags' Writer."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Writer as RosbagsWriter
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with open(src, "rb") as f, RosbagsWriter(dst, version=8) as out:
+        conns = {}
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in conns:
+                conns[channel.topic] = out.add_connection(channel.topic, schema.name, typestore=store)
+            out.write(conns[channel.topic], message.log_time, message.data)
+
+
+def test_db3_bag_written_by_rosbags_ingests(tmp_path):
+    """A SQLite bag (rosbags' writer) ingests through rosbags to the dataset of the same MCAP bag; the
+    bare .db3 file too."""
+    pytest.importorskip("rosbags")
+    src = tmp_path / "src.mcap"
+    write_bag(src, grasps=2, depth_encoding="32FC1")
+    mcap_to_db3(src, tmp_path / "bag")
+    assert list((tmp_path / "bag").glob("*.db3")) and (tmp_path / "bag" / "metadata.yaml").is_file()
+    ref = ingest_logs([src], tmp_path / "ref", resolution=RES, ros2_topics=TOPICS)
+    for target in (tmp_path / "bag", next((tmp_path / "bag").glob("*.db3"))):
+        out = tmp_path / f"from_{target.name}"
+        report = ingest_logs([target], out, resolution=RES, ros2_topics=TOPICS)
+        assert report.complete and report.attempts_added == ref.attempts_added == 2
+        a, b = DatasetStore.open(tmp_path / "ref"), DatasetStore.open(out)
+        for i in range(2):
+            assert np.array_equal(a.attempt(i).height, b.attempt(i).height)
+            assert np.array_equal(a.attempt(i).color, b.attempt(i).color)
+
+
+def test_db3_without_rosbags_names_the_conversion(tmp_path, monkeypatch):
+    import sys
+
+    pytest.importorskip("rosbags")
+    src = tmp_path / "src.mcap"
+    write_bag(src, grasps=1)
+    mcap_to_db3(src, tmp_path / "bag")
+    db3 = next((tmp_path / "bag").glob("*.db3"))
+    monkeypatch.setitem(sys.modules, "rosbags.rosbag2", None)
+    with pytest.raises(UserError, match=r"needs the rosbags library: install the reader with pip install "
+                                        r"'sslbench\[rosbags\]', or convert the bag to MCAP: ros2 bag convert") as info:
+        ingest_logs([tmp_path / "bag"], tmp_path / "d", resolution=RES, ros2_topics=TOPICS)
+    assert "\n" not in str(info.value)
+    with pytest.raises(UserError, match=r"a ROS 2 SQLite bag \(.db3\), not MCAP: ingest it with --ros2"):
+        ingest_logs([db3], tmp_path / "d")  # without --ros2
+
+
+def test_ros2_truncation_says_truncated_and_counts_grasps_seen(tmp_path):
+    """Cut inside the first chunk: the error says the bag is truncated (not that a topic is missing).
+    Cut anywhere else: every grasp message read counts (added or lost, with or without its frames):
+    at least what mcap's own reader gets from the cut file, at most what was recorded, growing with the cut."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    full = tmp_path / "full.mcap"
+    write_bag(full, grasps=5, episodes=2)
+    data = full.read_bytes()
+    first = tmp_path / "first.mcap"
+    first.write_bytes(data[:200])
+    with pytest.raises(UserError, match=r"truncated or damaged before any message on /cam/color \(color\): "
+                                        r"file ends inside a chunk at byte \d+ \(truncated\)"):
+        ingest_logs([first], tmp_path / "d0", resolution=RES, ros2_topics=TOPICS)
+    with open(full, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        grasps = {m.log_time for _, _, m, msg in reader.iter_decoded_messages(topics=["/grasp/result"])
+                  if json.loads(msg.data).get("event") == "grasp"}
+
+    def read_by_mcap(path):
+        n, topics = 0, {}
+        try:
+            with open(path, "rb") as f:
+                for r in StreamReader(f).records:
+                    if isinstance(r, Channel):
+                        topics[r.id] = r.topic
+                    elif isinstance(r, Message) and topics.get(r.channel_id) == "/grasp/result":
+                        n += r.log_time in grasps
+        except Exception:  # the cut
+            pass
+        return n
+
+    totals = []
+    for frac in (0.2, 0.3, 0.4, 0.5, 0.6):  # the data section ends at about 65 %
+        cut = tmp_path / f"cut{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        report = ingest_logs([cut], tmp_path / f"d{frac}", resolution=RES, ros2_topics=TOPICS)
+        total = report.attempts_added + report.attempts_dropped
+        assert report.exit_code == 1 and all("truncated" in d.reason for d in report.dropped)
+        assert read_by_mcap(cut) <= total <= len(grasps) == 10
+        totals.append(total)
+    assert totals == sorted(totals) and totals[0] >= 2, totals

@@ -286,12 +286,17 @@ def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s
     return SslbenchLog(path)
 
 
-def expand_paths(paths: Sequence[str | os.PathLike]) -> list[Path]:
-    """Log files in the order given; a directory stands for its ``*.mcap`` files, sorted by name."""
+def expand_paths(paths: Sequence[str | os.PathLike], ros2: bool = False) -> list[Path]:
+    """Log files in the order given; a directory stands for its ``*.mcap`` files in natural order
+    (``_2`` before ``_10``). With ``ros2`` a directory is one bag (its split files read as one)."""
+    from sslbench.ingest.bagfiles import natural_key
+
     out: list[Path] = []
     for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(p.glob("*.mcap"))
+        if p.is_dir() and ros2:
+            out.append(p)
+        elif p.is_dir():
+            found = sorted(p.glob("*.mcap"), key=natural_key)
             if not found:
                 raise UserError(f"{p}: directory has no *.mcap logs")
             out.extend(found)
@@ -323,7 +328,7 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
         paths = [paths]
     if normal_smoothing not in ("auto",) + SMOOTHING_METHODS:
         raise UserError(f"--normal-smoothing {normal_smoothing!r}: choose auto, {', '.join(SMOOTHING_METHODS)}")
-    paths = expand_paths(paths)
+    paths = expand_paths(paths, ros2=ros2_topics is not None)
     if isinstance(bounds, str):
         bounds = parse_bounds(bounds)
     if isinstance(ros2_topics, str):
@@ -345,7 +350,12 @@ def ingest_logs(paths: Sequence[str | os.PathLike] | str | os.PathLike, out: str
 
 def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tolerance_s, bar,
                 normal_smoothing: str = "auto", rectified: str = "auto") -> LogResult:
-    digest = file_sha256(path)
+    if path.is_dir():
+        from sslbench.ingest.bagfiles import bag_sha256
+
+        digest = bag_sha256(path)
+    else:
+        digest = file_sha256(path)
     result = LogResult(str(path), digest)
     if target.store is not None:
         known = (target.store.get_attr(ATTR_KEY, {}) or {}).get(digest)

@@ -15,22 +15,29 @@ import io
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 from sslbench.errors import UserError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_METADATA, OP_DATA_END = 0x0C, 0x0F
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 @dataclass
 class Damage:
-    """Where and why reading stopped or skipped data; ``lost``: message data was lost there."""
+    """Where and why reading stopped or skipped data; ``lost``: message data was lost there.
+
+    ``partial``: for a chunk cut off by the end of the file, the messages of its readable first part
+    (decompressed as far as the bytes go). They are not data (no CRC covers them): the readers
+    count from them what the cut lost.
+    """
 
     offset: int
     reason: str
     lost: bool = True
+    partial: list = field(default_factory=list)
 
 
 @dataclass
@@ -44,6 +51,7 @@ class ScannedMessage:
     message_encoding: str
     log_time: int
     data: bytes
+    decode: Any = None  # a decoder of ``data`` when the storage brings its own (SQLite bags), else None
 
 
 def _stream(body: bytes):
@@ -68,6 +76,11 @@ class McapScan:
         with open(self.path, "rb") as f:
             head = f.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC:
+            if head == SQLITE_MAGIC[:len(MCAP_MAGIC)]:
+                from sslbench.ingest.bagfiles import CONVERT_HINT
+
+                raise UserError(f"{self.path}: a ROS 2 SQLite bag (.db3), not MCAP: ingest it with --ros2 --topics ... "
+                                f"({CONVERT_HINT})")
             raise UserError(f"{self.path}: not an MCAP file (bad magic bytes)")
 
     @property
@@ -93,7 +106,10 @@ class McapScan:
                 if length > size - offset - 9:
                     lost = opcode in (OP_CHUNK, OP_MESSAGE, OP_SCHEMA, OP_CHANNEL)
                     what = {OP_CHUNK: "a chunk", OP_MESSAGE: "a message"}.get(opcode, f"a record (opcode {opcode})")
-                    damage.append(Damage(offset, f"file ends inside {what} at byte {offset} (truncated)", lost=lost))
+                    cut = Damage(offset, f"file ends inside {what} at byte {offset} (truncated)", lost=lost)
+                    if opcode == OP_CHUNK:
+                        cut.partial = [f.read()]  # the chunk's bytes up to the cut: parsed by messages()
+                    damage.append(cut)
                     return
                 body = f.read(length)
                 if opcode == OP_FOOTER:
@@ -165,12 +181,50 @@ class McapScan:
                         self.damage.append(Damage(offset, f"message on unknown channel {r.channel_id} at "
                                                           f"t={r.log_time / 1e9:.6f} s (its channel record is lost)"))
                         continue
-                    ch, sc = entry
-                    yield ScannedMessage(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
-                                         sc.data if sc else b"", ch.message_encoding, r.log_time, r.data)
+                    yield self._scanned(entry, r)
+        self._read_partial(schemas)
+
+    def _scanned(self, entry: tuple, r) -> ScannedMessage:
+        ch, sc = entry
+        return ScannedMessage(ch.topic, sc.name if sc else "", sc.encoding if sc else "",
+                              sc.data if sc else b"", ch.message_encoding, r.log_time, r.data)
+
+    def _read_partial(self, schemas: dict) -> None:
+        """Replace the bytes of a cut-off chunk (``Damage.partial``) by the messages they still hold."""
+        if not self.damage or not self.damage[-1].partial or not isinstance(self.damage[-1].partial[0], bytes):
+            return
+        from mcap.records import Channel, Message, Schema
+
+        cut = self.damage[-1]
+        body, cut.partial = cut.partial[0], []
+        try:
+            records = _partial_chunk_records(body)
+        except Exception:  # an unknown compression, a garbled header: nothing to count from
+            return
+        i = 0
+        while i + 9 <= len(records):
+            opcode, length = struct.unpack_from("<BQ", records, i)
+            if i + 9 + length > len(records):
+                break
+            rec = bytes(records[i + 9:i + 9 + length])
+            i += 9 + length
+            try:
+                if opcode == OP_SCHEMA:
+                    sc = Schema.read(_stream(rec))
+                    schemas[sc.id] = sc
+                elif opcode == OP_CHANNEL:
+                    ch = Channel.read(_stream(rec))
+                    self.channels[ch.id] = (ch, schemas.get(ch.schema_id))
+                elif opcode == OP_MESSAGE:
+                    m = Message.read(_stream(rec), len(rec))
+                    if m.channel_id in self.channels:
+                        cut.partial.append(self._scanned(self.channels[m.channel_id], m))
+            except Exception:
+                break
 
     def topics(self) -> dict[str, str]:
-        """``{topic: schema name}`` of every channel (from the summary, else by reading the file)."""
+        """``{topic: schema name}`` of every channel (from the summary, else by reading the file; then
+        ``damage`` says why the summary was missing)."""
         try:
             from mcap.reader import make_reader
 
@@ -184,3 +238,22 @@ class McapScan:
         for _ in self.messages():
             pass
         return {ch.topic: (sc.name if sc else "") for ch, sc in self.channels.values()}
+
+
+def _partial_chunk_records(body: bytes) -> bytes:
+    """The decompressed records of the first part of a chunk record body (cut off by the file's end)."""
+    start, end, size, crc = struct.unpack_from("<QQQI", body, 0)
+    (n,) = struct.unpack_from("<I", body, 28)
+    compression = body[32:32 + n].decode()
+    data = body[32 + n + 8:]  # after the records' length
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.LZ4FrameDecompressor().decompress(data)
+    raise ValueError(f"unknown chunk compression {compression!r}")

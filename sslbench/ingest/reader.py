@@ -60,6 +60,7 @@ class RawEpisode:
     background: Frame
     attempts: list[RawAttempt]
     time_ns: int
+    records: int = 0  # attempt records read, with or without their frames (what a damaged episode lost)
 
 
 @dataclass
@@ -344,7 +345,7 @@ class _EpisodeState:
         eid = str(_field(obj, "episode_id", at))
         if event == "begin":
             if self.current is not None:
-                self.drop(self.current.episode_id, len(self.current.attempts),
+                self.drop(self.current.episode_id, self.current.records,
                           "episode has no end marker (a later episode begins)")
             elif self.damaged():  # data lost since the last episode: a whole episode may have gone with it
                 self.drop(None, self.orphans, f"data lost between episodes: {self.damage_reason()}")
@@ -363,12 +364,12 @@ class _EpisodeState:
             if not self.damaged():
                 raise UserError(f"{at}: end marker of episode {eid!r} without its begin marker")
             if ep is not None:
-                self.drop(ep.episode_id, len(ep.attempts), f"episode end lost: {self.damage_reason()}")
+                self.drop(ep.episode_id, ep.records, f"episode end lost: {self.damage_reason()}")
             self.drop(eid, max(int(logged or 0), self.orphans), f"episode begin lost: {self.damage_reason()}")
             self.damage_mark, self.orphans = len(self.log.scan.lost_data), 0
             return None
         if self.damaged() or ep.background is None or (logged is not None and int(logged) != len(ep.attempts)):
-            self.drop(eid, max(int(logged or 0), len(ep.attempts)), f"episode damaged: {self.damage_reason()}")
+            self.drop(eid, max(int(logged or 0), ep.records), f"episode damaged: {self.damage_reason()}")
             self.damage_mark = len(self.log.scan.lost_data)
             return None
         return ep
@@ -380,6 +381,7 @@ class _EpisodeState:
                 self.orphans += 1
                 return
             raise UserError(f"{at}: attempt outside an open episode (episode_id {obj.get('episode_id')!r})")
+        ep.records += 1
         ns = int(_field(obj, "frame_time_ns", at))
         got = self.frame_at(ns, at, need_gt=bool(obj.get("has_gt")))
         if got is None:
@@ -397,10 +399,39 @@ class _EpisodeState:
                                       dict(obj.get("extras") or {})))
 
     def finish(self) -> None:
+        """Drop the episode left open; a chunk cut off by the end of the file adds the attempt records
+        (and episodes) its readable first part still shows."""
         ep = self.current
+        extra, later = self._cut_records(ep)
         if ep is not None:
             why = (f"log ends mid-episode: {self.damage_reason()}" if self.damaged()
                    else "log ends mid-episode (no end marker)")
-            self.drop(ep.episode_id, len(ep.attempts), why)
-        elif self.damaged():  # data lost after the last complete episode: its begin marker went with it
-            self.drop(None, self.orphans, f"data lost after the last complete episode: {self.damage_reason()}")
+            self.drop(ep.episode_id, ep.records + extra, why)
+        elif self.damaged() and (self.orphans or not later):  # data lost after the last complete episode
+            self.drop(None, self.orphans + extra, f"data lost after the last complete episode: {self.damage_reason()}")
+        for eid, n in later.items():
+            self.drop(eid, n, f"episode begins in the cut-off part of the file: {self.damage_reason()}")
+
+    def _cut_records(self, ep: RawEpisode | None) -> tuple[int, dict[str, int]]:
+        """From the messages of a cut-off last chunk: attempt records of the open episode (or of no
+        episode), and ``{episode id: attempt records}`` of the episodes that begin there."""
+        damage = self.log.scan.damage
+        if not damage or not damage[-1].partial:
+            return 0, {}
+        extra, later, open_id = 0, {}, None if ep is None else ep.episode_id
+        for msg in damage[-1].partial:
+            if msg.topic not in (L.TOPIC_ATTEMPT, L.TOPIC_EPISODE):
+                continue
+            try:
+                obj = json.loads(msg.data)
+            except ValueError:
+                continue
+            eid = str(obj.get("episode_id"))
+            if msg.topic == L.TOPIC_EPISODE:
+                if obj.get("event") == "begin":
+                    later.setdefault(eid, 0)
+            elif eid in later:
+                later[eid] += 1
+            elif eid == open_id or open_id is None:
+                extra += 1
+        return extra, later

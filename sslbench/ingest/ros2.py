@@ -43,7 +43,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from sslbench.errors import UserError
-from sslbench.ingest.mcapscan import McapScan, ScannedMessage
+from sslbench.ingest.bagfiles import open_bag
+from sslbench.ingest.mcapscan import ScannedMessage
 from sslbench.ingest.reader import (Dropped, Frame, RawAttempt, RawEpisode, decode_compressed, image_from_buffer,
                                      where)
 from sslbench.logger import CameraInfo
@@ -345,9 +346,12 @@ class Ros2Bag:
         if rectified not in RECTIFIED_CHOICES:
             raise UserError(f"--rectified {rectified!r}: choose {', '.join(RECTIFIED_CHOICES)}")
         self.rectified = rectified
-        self.scan = McapScan(self.path)
+        self.scan = open_bag(self.path)
         present = self.scan.topics()
         for role, topic in self.topics.items():
+            if topic not in present and self.scan.lost_data:
+                raise UserError(f"{self.path}: truncated or damaged before any message on {topic} ({role}): "
+                                f"{'; '.join(d.reason for d in self.scan.lost_data)}")
             if topic not in present:
                 have = ", ".join(f"{t} ({s})" for t, s in sorted(present.items())) or "none"
                 raise UserError(f"{self.path}: {role} topic {topic!r} is not in the bag; the bag has: {have}")
@@ -362,7 +366,7 @@ class Ros2Bag:
 
     # -- decoding -------------------------------------------------------------------------------
     def _decode(self, msg: ScannedMessage, at: str):
-        dec = self._decoders.get(msg.topic)
+        dec = msg.decode or self._decoders.get(msg.topic)
         if dec is None:
             if msg.schema_encoding != "ros2msg" or msg.message_encoding != "cdr":
                 raise UserError(f"{at}: schema encoding {msg.schema_encoding!r} / message encoding "
@@ -445,6 +449,22 @@ class Ros2Bag:
         self.id_prefix = f"ros2-{digest.hexdigest()[:12]}"
         self.trust_pixels = "pixel_size" in meta  # a grasp's pixel means something only at a known pixel size
         self.pass1_damage = list(self.scan.damage)
+        self.cut_events = self._cut_events()
+
+    def _cut_events(self) -> list[str]:
+        """The events of the grasp messages in a chunk cut off by the end of the bag (what it lost)."""
+        if not self.scan.damage or not self.scan.damage[-1].partial:
+            return []
+        events = []
+        for msg in self.scan.damage[-1].partial:
+            if msg.topic != self.topics["grasp"]:
+                continue
+            try:
+                obj = json.loads(self._decode(msg, "cut-off chunk").data)
+                events.append(str(obj.get("event", "grasp")) if isinstance(obj, dict) else "")
+            except (UserError, ValueError):
+                continue
+        return events
 
     def _extrinsics(self, meta: dict, tree: TfTree, camera_frame: str) -> np.ndarray:
         """Camera-to-world from the marker's camera_extrinsics or the tf topic (both: they must agree)."""
@@ -545,16 +565,30 @@ class Ros2Bag:
                     continue
                 attempt = self._attempt(best, i, ev)
                 frames_lost = frames_lost or attempt is None
+                current.records += 1
                 if attempt is not None:
                     current.attempts.append(attempt)
+        later = self.cut_events
+        damaged = any(d.lost for d in self.pass1_damage)
+        if current is None and damaged and (not later or later[0] != "empty_bin"):
+            first = later.index("empty_bin") if "empty_bin" in later else len(later)
+            self.dropped.append(Dropped(None, later[:first].count("grasp"),
+                                        f"data lost after the last complete episode: {self._damage_reason()}"))
         if current is not None:
-            damaged = any(d.lost for d in self.pass1_damage)
-            why = "bag ends mid-episode (truncated)" if damaged else "bag ends without an episode_end marker"
-            self.dropped.append(Dropped(current.episode_id, len(current.attempts), why))
+            why = (f"bag ends mid-episode: {self._damage_reason()}" if damaged
+                   else "bag ends without an episode_end marker")
+            first = later.index("empty_bin") if "empty_bin" in later else len(later)
+            self.dropped.append(Dropped(current.episode_id, current.records + later[:first].count("grasp"), why))
+        starts = [k for k, e in enumerate(later) if e == "empty_bin"]
+        for a, b in zip(starts, starts[1:] + [len(later)]):
+            self.dropped.append(Dropped(None, later[a:b].count("grasp"),
+                                        f"episode begins in the cut-off part of the bag: {self._damage_reason()}"))
+
+    def _damage_reason(self) -> str:
+        return "; ".join(d.reason for d in self.pass1_damage if d.lost) or "bag damaged"
 
     def _drop_damaged(self, ep: RawEpisode) -> None:
-        reason = "; ".join(d.reason for d in self.pass1_damage if d.lost) or "bag damaged"
-        self.dropped.append(Dropped(ep.episode_id, len(ep.attempts), f"episode damaged: {reason}"))
+        self.dropped.append(Dropped(ep.episode_id, ep.records, f"episode damaged: {self._damage_reason()}"))
 
     def _attempt(self, best, i: int, ev: _Event) -> RawAttempt | None:
         o = ev.obj
