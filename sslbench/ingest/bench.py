@@ -116,6 +116,44 @@ def normal_figure() -> Figure:
                   f"({p90[(2, 'none')]:.1f})")
 
 
+def frame_pair_bytes(image_format: str, pairs: int = 3, seed: int = 0) -> tuple[float, float]:
+    """(message bytes, log bytes after MCAP's zstd) per 1280x720 colour + depth frame pair of boxes with
+    camera-like noise (colour sigma 2 levels, depth 1 mm), as GraspLogger writes them in ``image_format``."""
+    from sslbench.ingest.synthetic import look_down_camera, random_boxes, render
+    from sslbench.logger import CameraInfo, GraspLogger, encode_compressed_image, encode_raw_image
+
+    rng = np.random.default_rng(seed)
+    intr, ext = look_down_camera(1280, 720, 65.0, (0.16, 0.16, 0.7))
+    frames = []
+    for _ in range(pairs):
+        color, depth = render(intr, ext, random_boxes(rng, 8, BOUNDS))
+        color = np.clip(color + rng.normal(0, 2, color.shape), 0, 255).astype(np.uint8)
+        frames.append((color, (depth + rng.normal(0, 1e-3, depth.shape)).astype(np.float32)))
+    if image_format == "raw":
+        sizes = [len(encode_raw_image(c, "rgb8", 0)) + len(encode_raw_image(d, "32FC1", 0)) for c, d in frames]
+    else:
+        sizes = [len(encode_compressed_image(c, image_format, 0)) + len(encode_compressed_image(d, "png", 0))
+                 for c, d in frames]
+    with tempfile.TemporaryDirectory(prefix="sslbench-frame-bytes-") as tmp:
+        path = Path(tmp) / "f.mcap"
+        with GraspLogger(path, camera=CameraInfo(**intr, extrinsics=ext), bounds=BOUNDS, pixel_size=0.32 / RESOLUTION,
+                         image_format=image_format) as log:
+            log.begin_episode(*frames[0])
+            for c, d in frames[1:]:
+                log.attempt(c, d, [0.1, 0.1, 0.0], [0.0, 0.0, 0.0], True)
+            log.end_episode()
+        log_bytes = path.stat().st_size / pairs
+    return float(np.mean(sizes)), float(log_bytes)
+
+
+def frame_bytes_figure() -> Figure:
+    got = {fmt: frame_pair_bytes(fmt) for fmt in ("raw", "png", "jpeg")}
+    mb = {fmt: (m / 1e6, f / 1e6) for fmt, (m, f) in got.items()}
+    return Figure("logger.frame_pair_mb", mb["png"][1], "MB", "reported (720p colour + depth, image_format png)", None,
+                  "per 1280x720 frame pair with camera-like noise, message / in the log after zstd: "
+                  + "; ".join(f"{fmt} {m:.2f} / {f:.2f}" for fmt, (m, f) in mb.items()))
+
+
 def run(quick: bool) -> list[Figure]:
     import zarr  # noqa: F401  (warm imports: the store's first use imports zarr and torch)
 
@@ -133,7 +171,7 @@ def run(quick: bool) -> list[Figure]:
         alone = read_and_project_rate(log)
         size_mb = log.stat().st_size / 1e6
     ok = report.attempts_added == n and rate >= TARGET
-    return [normal_figure(), Figure("ingest.attempts_per_s", rate, "attempts/s", f">= {TARGET:g} at {RESOLUTION}x{RESOLUTION}", ok,
+    return [normal_figure(), frame_bytes_figure(), Figure("ingest.attempts_per_s", rate, "attempts/s", f">= {TARGET:g} at {RESOLUTION}x{RESOLUTION}", ok,
                    f"{n} attempts of 320x240 frames in {episodes} episodes ({size_mb:.1f} MB log); "
                    f"{cpu_ms:.1f} ms CPU per attempt (all threads: read, project and store run in three); "
                    f"read+project alone (one thread) {alone:.0f}/s")]

@@ -27,7 +27,9 @@ COLOR_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "
 DEPTH_ENCODINGS = {"32FC1": (np.float32, 1.0), "16UC1": (np.uint16, 1e-3), "mono16": (np.uint16, 1e-3)}
 MAP_ENCODINGS = {"32FC1": 1, "32FC3": 3}
 KNOWN_SCHEMAS = ("foxglove.RawImage", "foxglove.CompressedImage", "foxglove.CameraCalibration",
-                 "sslbench.Attempt", "sslbench.EpisodeMarker")
+                 "foxglove.FrameTransform", "foxglove.ImageAnnotations", "sslbench.Attempt", "sslbench.EpisodeMarker")
+#: topics of heightmap-space maps (gt_action: one 32FC3 map in format version 1, three 32FC1 in 2)
+MAP_TOPICS = (L.TOPIC_GT_Q, L.TOPIC_GT_ACTION) + L.TOPICS_GT_ACTION
 
 
 @dataclass
@@ -117,6 +119,16 @@ def decode_compressed(buf: bytes, fmt: str, at: str) -> np.ndarray:
     if img is None:
         raise UserError(f"{at}: compressed image does not decode as {fmt}")
     return np.ascontiguousarray(img[..., ::-1])
+
+
+def decode_depth_png(buf, at: str) -> np.ndarray:
+    """A 16-bit single-channel PNG of depth in millimetres (0: no reading) as float32 metres."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise UserError(f"{at}: depth PNG does not decode as a single-channel 16-bit image (millimetres)")
+    return img.astype(np.float32) * np.float32(1e-3)
 
 
 def _json(msg: ScannedMessage, at: str) -> dict:
@@ -263,9 +275,14 @@ class SslbenchLog:
         want = ((self.camera.width, self.camera.height) if role != "map"
                 else (self.log_shape[1], self.log_shape[0]))
         if msg.schema_name == "foxglove.CompressedImage":
-            if role != "color":
-                raise UserError(f"{at}: CompressedImage is lossy and only accepted for colour, not {msg.topic}")
-            arr = decode_compressed(_b64(data, at), str(_field(obj, "format", at)), at)
+            fmt = str(_field(obj, "format", at))
+            if role == "color":
+                arr = decode_compressed(_b64(data, at), fmt, at)
+            elif role == "depth" and fmt.lower() == "png":
+                arr = decode_depth_png(_b64(data, at), at)
+            else:
+                raise UserError(f"{at}: CompressedImage on {msg.topic} must be a 16-bit PNG (depth in millimetres), "
+                                f"got format {fmt!r}")
             w, h = arr.shape[1], arr.shape[0]
         else:
             w, h = int(_field(obj, "width", at)), int(_field(obj, "height", at))
@@ -297,7 +314,7 @@ class SslbenchLog:
             at = where(self.path, msg.topic, msg.log_time)
             if msg.schema_name not in KNOWN_SCHEMAS:
                 raise UserError(f"{at}: unknown schema {msg.schema_name!r} (known: {', '.join(KNOWN_SCHEMAS)})")
-            if msg.topic in (L.TOPIC_COLOR, L.TOPIC_DEPTH, L.TOPIC_GT_Q, L.TOPIC_GT_ACTION):
+            if msg.topic in (L.TOPIC_COLOR, L.TOPIC_DEPTH) + MAP_TOPICS:
                 state.frames.setdefault(msg.log_time, {})[msg.topic] = self._image(msg, at)
             elif msg.topic == L.TOPIC_CALIBRATION:
                 self._check_calibration(msg, at)
@@ -332,9 +349,12 @@ class _EpisodeState:
     def frame_at(self, ns: int, at: str, need_gt: bool = False) -> tuple[Frame, dict] | None:
         """The colour/depth frame (and gt maps) logged at ``ns``; None when lost to damage."""
         got = self.frames.pop(ns, {})
-        need = [L.TOPIC_COLOR, L.TOPIC_DEPTH] + ([L.TOPIC_GT_Q, L.TOPIC_GT_ACTION] if need_gt else [])
+        action = [L.TOPIC_GT_ACTION] if L.TOPIC_GT_ACTION in got else list(L.TOPICS_GT_ACTION)
+        need = [L.TOPIC_COLOR, L.TOPIC_DEPTH] + ([L.TOPIC_GT_Q] + action if need_gt else [])
         missing = [t for t in need if t not in got]
         if not missing:
+            if need_gt and L.TOPIC_GT_ACTION not in got:  # format 2: roll, pitch, yaw maps
+                got[L.TOPIC_GT_ACTION] = np.stack([got[t] for t in L.TOPICS_GT_ACTION], axis=-1)
             return Frame(got[L.TOPIC_COLOR], got[L.TOPIC_DEPTH]), got
         if self.damaged():
             return None
