@@ -13,13 +13,13 @@ def register(app: typer.Typer) -> None:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., metavar="LOG", help="MCAP logs written by GraspLogger (or ROS 2 bags with --ros2); a directory means its *.mcap."),
+    logs: List[Path] = typer.Argument(..., metavar="LOG", help="MCAP logs written by GraspLogger (a directory: its *.mcap, in natural order), or with --ros2 ROS 2 bags (a storage file or a bag directory, split files read as one)."),
     out: Path = typer.Option(..., "--out", help="Dataset store to create or append to."),
     resolution: int = typer.Option(128, "--resolution", help="Heightmap cells along the longer side of the bounds."),
     bounds: str = typer.Option(None, "--bounds", help="x0,x1,y0,y1,z0,z1 in metres (default: the log's)."),
     allow_partial: bool = typer.Option(False, "--allow-partial",
                                        help="Exit 0 even when damaged logs lost attempts."),
-    ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP); needs --topics."),
+    ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP; .db3 with the rosbags extra); needs --topics."),
     topics: str = typer.Option(None, "--topics",
                                help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=...[,tf=/tf_static]"),
     tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
@@ -62,5 +62,6 @@ def ingest(
         for note in r.notes:
             console.print(f"[dim]note[/dim] {Path(r.path).name}: {note}")
     if report.exit_code:
-        console.print(f"[red]{report.attempts_dropped} attempt(s) lost[/red]; rerun with --allow-partial to accept")
+        console.print(f"[red]{report.attempts_dropped} attempt(s) lost[/red] (counted from the records the logs still "
+                      "hold); rerun with --allow-partial to accept")
         raise typer.Exit(report.exit_code)
