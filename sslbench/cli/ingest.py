@@ -13,35 +13,42 @@ def register(app: typer.Typer) -> None:
 
 
 def ingest(
-    logs: List[Path] = typer.Argument(..., metavar="LOG", help="MCAP logs written by GraspLogger (or ROS 2 bags with --ros2); a directory means its *.mcap."),
+    logs: List[Path] = typer.Argument(..., metavar="LOG", help="MCAP logs written by GraspLogger (a directory: its *.mcap, in natural order), or with --ros2 ROS 2 bags (a storage file or a bag directory, split files read as one)."),
     out: Path = typer.Option(..., "--out", help="Dataset store to create or append to."),
     resolution: int = typer.Option(128, "--resolution", help="Heightmap cells along the longer side of the bounds."),
     bounds: str = typer.Option(None, "--bounds", help="x0,x1,y0,y1,z0,z1 in metres (default: the log's)."),
     allow_partial: bool = typer.Option(False, "--allow-partial",
                                        help="Exit 0 even when damaged logs lost attempts."),
-    ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP); needs --topics."),
+    ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP; .db3 with the rosbags extra); needs --topics."),
     topics: str = typer.Option(None, "--topics",
                                help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=...[,tf=/tf_static]"),
     tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
+    normal_smoothing: str = typer.Option("auto", "--normal-smoothing",
+                                         help="auto (bilateral for robot logs, none for simulated), bilateral or none; "
+                                              "an existing dataset keeps its own."),
+    rectified: str = typer.Option("auto", "--rectified",
+                                  help="ROS 2: yes (frames are rectified: camera from P), no (raw: undistorted with "
+                                       "K, D), auto (yes when D is zero or the topic name has 'rect')."),
 ) -> None:
     """Project camera frames to heightmaps and append complete episodes to the dataset (idempotent).
 
     Exit code 0 when every attempt was ingested, 1 when a damaged log lost attempts (unless
     --allow-partial), 2 on bad input.
     """
-    from rich.console import Console
     from rich.table import Table
 
     from sslbench.errors import UserError
     from sslbench.ingest.core import ingest_logs, summary_rows
+    from sslbench.progress import results
 
     if ros2 and not topics:
         raise UserError("--ros2 needs --topics color=...,depth=...,info=...,grasp=...")
     if topics and not ros2:
         raise UserError("--topics is for ROS 2 bags; add --ros2")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
-                         ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance)
-    console = Console()
+                         ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance,
+                         normal_smoothing=normal_smoothing, rectified=rectified)
+    console = results()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):
         table.add_column(col)
@@ -55,5 +62,6 @@ def ingest(
         for note in r.notes:
             console.print(f"[dim]note[/dim] {Path(r.path).name}: {note}")
     if report.exit_code:
-        console.print(f"[red]{report.attempts_dropped} attempt(s) lost[/red]; rerun with --allow-partial to accept")
+        console.print(f"[red]{report.attempts_dropped} attempt(s) lost[/red] (counted from the records the logs still "
+                      "hold); rerun with --allow-partial to accept")
         raise typer.Exit(report.exit_code)

@@ -21,16 +21,16 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Regenerate the paper's Table I (and Table II for online runs) with 95% CIs, paired tests, main effects,
         the paper's findings judged by tests, figures and provenance from runs."""
-        from rich.console import Console  # noqa: PLC0415
         from rich.text import Text  # noqa: PLC0415
 
+        from sslbench.progress import results  # noqa: PLC0415
         from sslbench.report.core import build_report, parse_formats, provenance_lines, save_report  # noqa: PLC0415
         from sslbench.report.render import to_rich  # noqa: PLC0415
 
         formats = parse_formats(fmt)
         rep = build_report(runs_dir, recipe, figures, metric)
         written = save_report(rep, out, formats, figures)
-        console = Console()
+        console = results()
         for w in rep.warnings:
             console.print(Text(w, style="bold yellow"))
         style = {"reproduced": "green", "contradicted": "red", "inconclusive": "yellow", "not checked": "yellow"}

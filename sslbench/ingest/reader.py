@@ -27,7 +27,9 @@ COLOR_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "
 DEPTH_ENCODINGS = {"32FC1": (np.float32, 1.0), "16UC1": (np.uint16, 1e-3), "mono16": (np.uint16, 1e-3)}
 MAP_ENCODINGS = {"32FC1": 1, "32FC3": 3}
 KNOWN_SCHEMAS = ("foxglove.RawImage", "foxglove.CompressedImage", "foxglove.CameraCalibration",
-                 "sslbench.Attempt", "sslbench.EpisodeMarker")
+                 "foxglove.FrameTransform", "foxglove.ImageAnnotations", "sslbench.Attempt", "sslbench.EpisodeMarker")
+#: topics of heightmap-space maps (gt_action: one 32FC3 map in format version 1, three 32FC1 in 2)
+MAP_TOPICS = (L.TOPIC_GT_Q, L.TOPIC_GT_ACTION) + L.TOPICS_GT_ACTION
 
 
 @dataclass
@@ -60,6 +62,7 @@ class RawEpisode:
     background: Frame
     attempts: list[RawAttempt]
     time_ns: int
+    records: int = 0  # attempt records read, with or without their frames (what a damaged episode lost)
 
 
 @dataclass
@@ -116,6 +119,16 @@ def decode_compressed(buf: bytes, fmt: str, at: str) -> np.ndarray:
     if img is None:
         raise UserError(f"{at}: compressed image does not decode as {fmt}")
     return np.ascontiguousarray(img[..., ::-1])
+
+
+def decode_depth_png(buf, at: str) -> np.ndarray:
+    """A 16-bit single-channel PNG of depth in millimetres (0: no reading) as float32 metres."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise UserError(f"{at}: depth PNG does not decode as a single-channel 16-bit image (millimetres)")
+    return img.astype(np.float32) * np.float32(1e-3)
 
 
 def _json(msg: ScannedMessage, at: str) -> dict:
@@ -262,9 +275,14 @@ class SslbenchLog:
         want = ((self.camera.width, self.camera.height) if role != "map"
                 else (self.log_shape[1], self.log_shape[0]))
         if msg.schema_name == "foxglove.CompressedImage":
-            if role != "color":
-                raise UserError(f"{at}: CompressedImage is lossy and only accepted for colour, not {msg.topic}")
-            arr = decode_compressed(_b64(data, at), str(_field(obj, "format", at)), at)
+            fmt = str(_field(obj, "format", at))
+            if role == "color":
+                arr = decode_compressed(_b64(data, at), fmt, at)
+            elif role == "depth" and fmt.lower() == "png":
+                arr = decode_depth_png(_b64(data, at), at)
+            else:
+                raise UserError(f"{at}: CompressedImage on {msg.topic} must be a 16-bit PNG (depth in millimetres), "
+                                f"got format {fmt!r}")
             w, h = arr.shape[1], arr.shape[0]
         else:
             w, h = int(_field(obj, "width", at)), int(_field(obj, "height", at))
@@ -296,7 +314,7 @@ class SslbenchLog:
             at = where(self.path, msg.topic, msg.log_time)
             if msg.schema_name not in KNOWN_SCHEMAS:
                 raise UserError(f"{at}: unknown schema {msg.schema_name!r} (known: {', '.join(KNOWN_SCHEMAS)})")
-            if msg.topic in (L.TOPIC_COLOR, L.TOPIC_DEPTH, L.TOPIC_GT_Q, L.TOPIC_GT_ACTION):
+            if msg.topic in (L.TOPIC_COLOR, L.TOPIC_DEPTH) + MAP_TOPICS:
                 state.frames.setdefault(msg.log_time, {})[msg.topic] = self._image(msg, at)
             elif msg.topic == L.TOPIC_CALIBRATION:
                 self._check_calibration(msg, at)
@@ -331,9 +349,12 @@ class _EpisodeState:
     def frame_at(self, ns: int, at: str, need_gt: bool = False) -> tuple[Frame, dict] | None:
         """The colour/depth frame (and gt maps) logged at ``ns``; None when lost to damage."""
         got = self.frames.pop(ns, {})
-        need = [L.TOPIC_COLOR, L.TOPIC_DEPTH] + ([L.TOPIC_GT_Q, L.TOPIC_GT_ACTION] if need_gt else [])
+        action = [L.TOPIC_GT_ACTION] if L.TOPIC_GT_ACTION in got else list(L.TOPICS_GT_ACTION)
+        need = [L.TOPIC_COLOR, L.TOPIC_DEPTH] + ([L.TOPIC_GT_Q] + action if need_gt else [])
         missing = [t for t in need if t not in got]
         if not missing:
+            if need_gt and L.TOPIC_GT_ACTION not in got:  # format 2: roll, pitch, yaw maps
+                got[L.TOPIC_GT_ACTION] = np.stack([got[t] for t in L.TOPICS_GT_ACTION], axis=-1)
             return Frame(got[L.TOPIC_COLOR], got[L.TOPIC_DEPTH]), got
         if self.damaged():
             return None
@@ -344,7 +365,7 @@ class _EpisodeState:
         eid = str(_field(obj, "episode_id", at))
         if event == "begin":
             if self.current is not None:
-                self.drop(self.current.episode_id, len(self.current.attempts),
+                self.drop(self.current.episode_id, self.current.records,
                           "episode has no end marker (a later episode begins)")
             elif self.damaged():  # data lost since the last episode: a whole episode may have gone with it
                 self.drop(None, self.orphans, f"data lost between episodes: {self.damage_reason()}")
@@ -363,12 +384,12 @@ class _EpisodeState:
             if not self.damaged():
                 raise UserError(f"{at}: end marker of episode {eid!r} without its begin marker")
             if ep is not None:
-                self.drop(ep.episode_id, len(ep.attempts), f"episode end lost: {self.damage_reason()}")
+                self.drop(ep.episode_id, ep.records, f"episode end lost: {self.damage_reason()}")
             self.drop(eid, max(int(logged or 0), self.orphans), f"episode begin lost: {self.damage_reason()}")
             self.damage_mark, self.orphans = len(self.log.scan.lost_data), 0
             return None
         if self.damaged() or ep.background is None or (logged is not None and int(logged) != len(ep.attempts)):
-            self.drop(eid, max(int(logged or 0), len(ep.attempts)), f"episode damaged: {self.damage_reason()}")
+            self.drop(eid, max(int(logged or 0), ep.records), f"episode damaged: {self.damage_reason()}")
             self.damage_mark = len(self.log.scan.lost_data)
             return None
         return ep
@@ -380,6 +401,7 @@ class _EpisodeState:
                 self.orphans += 1
                 return
             raise UserError(f"{at}: attempt outside an open episode (episode_id {obj.get('episode_id')!r})")
+        ep.records += 1
         ns = int(_field(obj, "frame_time_ns", at))
         got = self.frame_at(ns, at, need_gt=bool(obj.get("has_gt")))
         if got is None:
@@ -397,10 +419,39 @@ class _EpisodeState:
                                       dict(obj.get("extras") or {})))
 
     def finish(self) -> None:
+        """Drop the episode left open; a chunk cut off by the end of the file adds the attempt records
+        (and episodes) its readable first part still shows."""
         ep = self.current
+        extra, later = self._cut_records(ep)
         if ep is not None:
             why = (f"log ends mid-episode: {self.damage_reason()}" if self.damaged()
                    else "log ends mid-episode (no end marker)")
-            self.drop(ep.episode_id, len(ep.attempts), why)
-        elif self.damaged():  # data lost after the last complete episode: its begin marker went with it
-            self.drop(None, self.orphans, f"data lost after the last complete episode: {self.damage_reason()}")
+            self.drop(ep.episode_id, ep.records + extra, why)
+        elif self.damaged() and (self.orphans or not later):  # data lost after the last complete episode
+            self.drop(None, self.orphans + extra, f"data lost after the last complete episode: {self.damage_reason()}")
+        for eid, n in later.items():
+            self.drop(eid, n, f"episode begins in the cut-off part of the file: {self.damage_reason()}")
+
+    def _cut_records(self, ep: RawEpisode | None) -> tuple[int, dict[str, int]]:
+        """From the messages of a cut-off last chunk: attempt records of the open episode (or of no
+        episode), and ``{episode id: attempt records}`` of the episodes that begin there."""
+        damage = self.log.scan.damage
+        if not damage or not damage[-1].partial:
+            return 0, {}
+        extra, later, open_id = 0, {}, None if ep is None else ep.episode_id
+        for msg in damage[-1].partial:
+            if msg.topic not in (L.TOPIC_ATTEMPT, L.TOPIC_EPISODE):
+                continue
+            try:
+                obj = json.loads(msg.data)
+            except ValueError:
+                continue
+            eid = str(obj.get("episode_id"))
+            if msg.topic == L.TOPIC_EPISODE:
+                if obj.get("event") == "begin":
+                    later.setdefault(eid, 0)
+            elif eid in later:
+                later[eid] += 1
+            elif eid == open_id or open_id is None:
+                extra += 1
+        return extra, later
