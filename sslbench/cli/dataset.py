@@ -88,6 +88,8 @@ def split(
     data: Path = typer.Argument(..., help="dataset store"),
     train: int = typer.Option(500, "--train", help="attempts in the train split (the paper: 500, or 3000)"),
     eval_: int = typer.Option(400, "--eval", help="attempts in the eval split (the paper: 400)"),
+    val: int = typer.Option(0, "--val", help="attempts in a validation split carved from the training side "
+                                             "(for choosing an epoch; 0: none)"),
     seed: int = typer.Option(0, "--seed", help="seed of the shuffle and the negatives"),
     by: str = typer.Option("episode", "--by", help="'episode' (default: whole bins) or 'attempt'"),
     negatives: int = typer.Option(32, "--negatives", help="background negatives per eval image"),
@@ -102,9 +104,10 @@ def split(
 
     cfg = validate_model(NegativesConfig, {"per_image": negatives, "height_threshold_m": height_threshold,
                                            "color_threshold": color_threshold, "margin_px": margin}, where="split")
-    summary = make_split(data, train, eval_, seed=seed, by=by, negatives=cfg)
-    typer.echo(f"{data}: train {summary['train']}, eval {summary['eval']} (+{summary['negatives']} negatives), "
-               f"seed {summary['seed']}, by {summary['by']}")
+    summary = make_split(data, train, eval_, seed=seed, by=by, negatives=cfg, val=val)
+    val_text = f", val {summary['val']} (+{summary['val_negatives']} negatives)" if "val" in summary else ""
+    typer.echo(f"{data}: train {summary['train']}, eval {summary['eval']} (+{summary['negatives']} negatives)"
+               f"{val_text}, seed {summary['seed']}, by {summary['by']}")
 
 
 @dataset_app.command("export")

@@ -2,8 +2,10 @@
 
 By default the split is by episode (consecutive states of one bin are near duplicates): episodes are
 shuffled with the seed, train takes whole episodes in that order until it has ``train`` attempts (the
-last one cut short; its other attempts are left out of both splits), and eval does the same with the
-remaining episodes. So the first N attempts of ``train`` are a valid smaller training set.
+last one cut short; its other attempts are left out of every split), an optional ``val`` split does the
+same with the next episodes (a validation set carved from the training side, to choose an epoch without
+looking at eval), and eval with the remaining ones. So the first N attempts of ``train`` are a valid
+smaller training set; ``val = 0`` gives exactly the train and eval splits of a split without val.
 """
 
 from __future__ import annotations
@@ -40,26 +42,32 @@ def take(blocks: list[np.ndarray], n: int) -> tuple[np.ndarray, list[np.ndarray]
     return (np.concatenate(taken) if taken else np.zeros(0, np.int64)), blocks[k:]
 
 
-def assign(store: DatasetStore, train: int, eval: int, seed: int, by: str) -> tuple[np.ndarray, np.ndarray]:
-    """Train and eval attempt indices; a clear error when the dataset is too small."""
+def assign(store: DatasetStore, train: int, eval: int, seed: int, by: str,
+           val: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Train, eval and val attempt indices; a clear error when the dataset is too small."""
     n = store.num_attempts
-    if train < 1 or eval < 0:
-        raise UserError(f"split sizes must be train >= 1 and eval >= 0, got train={train}, eval={eval}")
-    if train + eval > n:
-        raise UserError(f"{store.path}: too small for --train {train} --eval {eval}: it has {n} attempts "
-                        f"in {store.num_episodes} episodes (needs {train + eval})")
+    if train < 1 or eval < 0 or val < 0:
+        raise UserError(f"split sizes must be train >= 1, eval >= 0 and val >= 0, got train={train}, eval={eval}, "
+                        f"val={val}")
+    if train + eval + val > n:
+        raise UserError(f"{store.path}: too small for --train {train} --val {val} --eval {eval}: it has {n} attempts "
+                        f"in {store.num_episodes} episodes (needs {train + val + eval})")
     if by == "attempt":
         perm = np.random.default_rng(seed).permutation(n).astype(np.int64)
-        return perm[:train], np.sort(perm[train:train + eval])
+        return (perm[:train], np.sort(perm[train + val:train + val + eval]), np.sort(perm[train:train + val]))
     blocks = episode_order(store, seed)
     train_idx, rest = take(blocks, train)
+    val_idx, rest = take(rest, val)
+    if len(val_idx) < val:
+        raise UserError(f"{store.path}: too small to split by episode: after --train {train} the remaining whole "
+                        f"episodes hold {len(val_idx)} attempts, fewer than --val {val}")
     eval_idx, _ = take(rest, eval)
     if len(eval_idx) < eval:
         left = sum(len(b) for b in rest)
         raise UserError(f"{store.path}: too small to split by episode: after --train {train} the remaining "
                         f"whole episodes hold {left} attempts, fewer than --eval {eval} "
                         f"({n} attempts in {store.num_episodes} episodes; try --by attempt or smaller sizes)")
-    return train_idx, np.sort(eval_idx)
+    return train_idx, np.sort(eval_idx), np.sort(val_idx)
 
 
 def eval_negatives(store: DatasetStore, indices: np.ndarray, cfg: NegativesConfig, seed: int):
@@ -88,8 +96,10 @@ def eval_negatives(store: DatasetStore, indices: np.ndarray, cfg: NegativesConfi
 
 
 def make_split(path: str | os.PathLike, train: int, eval: int, seed: int = 0, negatives_per_image: int = 32,
-               by: Literal["episode", "attempt"] = "episode", negatives: NegativesConfig | None = None) -> dict:
-    """Store splits ``train`` and ``eval`` (with eval negatives) in the dataset at ``path``.
+               by: Literal["episode", "attempt"] = "episode", negatives: NegativesConfig | None = None,
+               val: int = 0) -> dict:
+    """Store splits ``train`` and ``eval`` (with eval negatives), and ``val`` (with negatives drawn the same
+    way) when ``val > 0``, in the dataset at ``path``.
 
     Replaces earlier splits of those names. Returns a summary: sizes, negatives, seed, by.
     """
@@ -97,12 +107,17 @@ def make_split(path: str | os.PathLike, train: int, eval: int, seed: int = 0, ne
         raise UserError(f"--by must be 'episode' or 'attempt', got {by!r}")
     cfg = negatives or NegativesConfig(per_image=negatives_per_image)
     store = DatasetStore.open(path, mode="a")
-    train_idx, eval_idx = assign(store, train, eval, seed, by)
+    train_idx, eval_idx, val_idx = assign(store, train, eval, seed, by, val)
     neg_image, neg_pixels, neg_actions = eval_negatives(store, eval_idx, cfg, seed)
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     common = {"seed": int(seed), "by": by, "created": created}
     store.write_split("train", train_idx, common)
     store.write_split("eval", eval_idx, {**common, "negatives_config": cfg.model_dump()},
                       neg_image, neg_pixels, neg_actions)
-    return {"train": int(len(train_idx)), "eval": int(len(eval_idx)), "negatives": int(len(neg_image)),
-            "seed": int(seed), "by": by}
+    summary = {"train": int(len(train_idx)), "eval": int(len(eval_idx)), "negatives": int(len(neg_image)),
+               "seed": int(seed), "by": by}
+    if val > 0:
+        v_image, v_pixels, v_actions = eval_negatives(store, val_idx, cfg, seed + 1)
+        store.write_split("val", val_idx, {**common, "negatives_config": cfg.model_dump()}, v_image, v_pixels, v_actions)
+        summary.update(val=int(len(val_idx)), val_negatives=int(len(v_image)))
+    return summary

@@ -65,6 +65,8 @@ def _prepare(recipe: Recipe, path: Path, train_size: int, progress: bool) -> str
     spec = recipe.dataset
     split = {"train": train_size, "eval": spec.eval_size, "seed": spec.split_seed,
              "negatives_per_image": spec.negatives_per_image}
+    if spec.val_size:
+        split["val"] = spec.val_size  # absent without val: the split record of earlier datasets is unchanged
     store = DatasetStore.open(path) if path.exists() else None
     if store is None or store.get_attr(SPLIT_ATTR) is None:
         if spec.collect is not None and (store is None or store.get_attr("sslbench.runner.collected") is None):
@@ -79,7 +81,7 @@ def _prepare(recipe: Recipe, path: Path, train_size: int, progress: bool) -> str
         elif store is None:
             raise UserError(f"dataset {str(path)!r} not found and the recipe has no dataset.collect settings")
         make_split(path, train=train_size, eval=spec.eval_size, seed=spec.split_seed,
-                   negatives_per_image=spec.negatives_per_image)
+                   negatives_per_image=spec.negatives_per_image, val=spec.val_size)
         DatasetStore.open(path, mode="a").set_attr(SPLIT_ATTR, split)
     elif store.get_attr(SPLIT_ATTR) != split:
         raise UserError(f"dataset {str(path)!r} was split as {store.get_attr(SPLIT_ATTR)}, the recipe asks for "

@@ -94,6 +94,8 @@ class DatasetSpec(StrictModel):
     path: str = Field(..., description="dataset store; relative to the current directory")
     train_size: int | None = Field(None, ge=1, description="train split size; default: the grid's largest train_size")
     eval_size: int = Field(..., ge=1)
+    val_size: int = Field(0, ge=0, description="a validation split carved from the training side (0: none); runs "
+                          "then log val_mse per epoch (set train.evaluation.val_split: val)")
     split_seed: int = 0
     negatives_per_image: int = Field(4, ge=0)
     collect: dict[str, Any] | None = Field(None, description="sslbench.sim.CollectConfig used when the path is missing")

@@ -1,0 +1,178 @@
+"""The three evaluations: sparse MSEs with per-subset constants, dense ground truth, closed-loop success."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from sslbench.dataset import load_split, make_split, make_synthetic_dataset
+from sslbench.model.convsac import ConvSAC, approach_angle_deg, cup_axis
+from sslbench.geometry import euler_to_matrix, normal_to_euler
+from sslbench.train.config import NetworkConfig, TrainConfig
+from sslbench.train.evaluate import constant_mse, dense_gt_metrics
+
+TINY = NetworkConfig(widths=[8, 16], embed_dim=8, head_hidden=8)
+
+
+@pytest.fixture(scope="module")
+def gt_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ev")
+    ds = root / "gt.zarr"
+    make_synthetic_dataset(ds, episodes=6, attempts_per_episode=3, resolution=16, seed=2, with_gt=True)
+    make_split(ds, train=6, eval=6, seed=0, negatives_per_image=2, val=6)
+    return ds
+
+
+def test_cup_axis_is_the_third_column_of_the_rotation():
+    e = torch.tensor([[0.3, -0.2, 1.1], [0.0, 0.0, 0.0], [-0.7, 0.4, -2.0]])
+    want = euler_to_matrix(e.numpy())[:, :, 2]
+    np.testing.assert_allclose(cup_axis(e[:, :, None])[:, :, 0].numpy(), want, atol=1e-6)
+    # a head-on action's axis is the surface normal, and the angle between two actions is geodesic
+    n = np.array([0.2, -0.3, 0.93])
+    n /= np.linalg.norm(n)
+    a = torch.tensor(normal_to_euler(n), dtype=torch.float32)[None, :, None]
+    np.testing.assert_allclose(cup_axis(a)[0, :, 0].numpy(), n, atol=1e-6)
+    up = torch.zeros(1, 3, 1)
+    assert abs(float(approach_angle_deg(a, up)) - np.degrees(np.arccos(n[2]))) < 1e-3
+
+
+def test_constant_mse_per_subset(gt_data):
+    ev = load_split(gt_data, "eval")
+    c = constant_mse(0.25, ev)
+    r = ev.rewards.numpy()
+    assert c["constant_mse_attempts"] == pytest.approx(float(((r - 0.25) ** 2).mean()))
+    assert c["constant_mse_negatives"] == pytest.approx(0.25 ** 2)  # negatives have reward 0
+    both = np.concatenate([r, np.zeros(len(ev.neg_image))])
+    assert c["constant_mse"] == pytest.approx(float(((both - 0.25) ** 2).mean()))
+
+
+def test_dense_gt_metrics_of_a_constant_critic_and_a_vertical_actor(gt_data):
+    """Zero last layers: Q = sigmoid(bias) everywhere and pi(s) = the mid action (straight down), so every
+    figure has a closed form: the constant's MSE, and the angle of each true normal to vertical."""
+    ev = load_split(gt_data, "eval")
+    gq = ev.gt_q.clamp(0, 1)
+    mean = float(gq.mean())
+    net = ConvSAC(TINY)
+    with torch.no_grad():
+        last_c, last_a = net.critic_head[-1], net.actor_head[-1]
+        last_c.weight.zero_()
+        last_c.bias.fill_(float(torch.logit(torch.tensor(mean))))
+        last_a.weight.zero_()
+        last_a.bias.zero_()
+    m = dense_gt_metrics(net, ev, "cpu")
+    assert m["dense_gt_mse"] == pytest.approx(float(((gq - mean) ** 2).mean()), rel=1e-4)
+    assert m["dense_gt_mse"] == pytest.approx(m["dense_gt_constant_mse"], rel=1e-4)
+    ga = ev.gt_action
+    tilt = approach_angle_deg(ga, torch.zeros_like(ga))
+    pos = gq > 0.5
+    assert m["actor_angle_deg_median"] == pytest.approx(float(tilt[pos].median()), abs=1e-3)
+    # the ground truth at pi(s) keeps a graspable pixel only where straight down is inside the seal cone
+    gq_pi = gq * (tilt < 25.0).float()
+    assert m["dense_gt_mse_policy"] == pytest.approx(float(((mean - gq_pi) ** 2).mean()), rel=1e-4)
+
+
+def test_dense_gt_absent_without_ground_truth(tmp_path):
+    ds = tmp_path / "plain.zarr"
+    make_synthetic_dataset(ds, episodes=3, attempts_per_episode=3, resolution=16, seed=0)
+    make_split(ds, train=3, eval=3, seed=0, negatives_per_image=1)
+    assert dense_gt_metrics(ConvSAC(TINY), load_split(ds, "eval"), "cpu") is None
+
+
+def test_val_split_is_disjoint_and_leaves_train_and_eval_as_without_it(tmp_path):
+    a, b = tmp_path / "a.zarr", tmp_path / "b.zarr"
+    for p in (a, b):
+        make_synthetic_dataset(p, episodes=8, attempts_per_episode=3, resolution=16, seed=4)
+    make_split(a, train=6, eval=6, seed=1, negatives_per_image=1)
+    s = make_split(b, train=6, eval=6, seed=1, negatives_per_image=1, val=6)
+    assert s["val"] == 6
+    tr, ev, va = (set(load_split(b, n).indices.tolist()) for n in ("train", "eval", "val"))
+    assert not (tr & va) and not (ev & va) and not (tr & ev)
+    assert tr == set(load_split(a, "train").indices.tolist())
+    assert len(load_split(b, "val").neg_image) > 0  # val has negatives like eval, so val_mse compares
+
+
+def test_train_records_val_mse_dense_figures_and_constants(gt_data, tmp_path):
+    from sslbench.train import train
+
+    cfg = TrainConfig(data=str(gt_data), epochs=2, network=TINY, evaluation={"val_split": "val"},
+                      ssl={"variant": "flexmatch", "tau_lb": 0.7})
+    res = train(cfg, tmp_path / "run", progress=False)
+    assert res["status"] == "ok"
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(isinstance(line["val_mse"], float) for line in lines)
+    assert all(0.0 <= line["threshold_above_lb_pixels"] <= 1.0 for line in lines)
+    assert all(line["threshold_above_lb_steps"] in (0.0, 0.5, 1.0) or 0 <= line["threshold_above_lb_steps"] <= 1
+               for line in lines)
+    for key in ("dense_gt_mse", "dense_gt_constant_mse", "constant_mse_attempts", "constant_mse_negatives",
+                "val_mse"):
+        assert isinstance(res[key], float), key
+    assert res["sim_success_rate"] is None  # no evaluation.sim
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert ckpt["resolution"] == [16, 16]
+
+
+def test_on_runs_have_no_threshold_fractions(gt_data, tmp_path):
+    from sslbench.train import train
+
+    train(TrainConfig(data=str(gt_data), epochs=1, network=TINY), tmp_path / "on", progress=False)
+    line = json.loads((tmp_path / "on" / "metrics.jsonl").read_text().splitlines()[0])
+    assert line["threshold_above_lb_pixels"] is None and line["val_mse"] is None
+
+
+def test_evaluate_cli_data_json_and_absent_dense(gt_data, tmp_path, cli):
+    from sslbench.train import train
+
+    train(TrainConfig(data=str(gt_data), epochs=1, network=TINY), tmp_path / "run", progress=False)
+    code, out, err = cli("evaluate", str(tmp_path / "run"), "--data", str(gt_data), "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    for key in ("eval_mse", "eval_mse_attempts", "eval_mse_negatives", "constant_mse_attempts", "dense_gt_mse",
+                "dense_gt_constant_mse"):
+        assert isinstance(d[key], float), key
+    plain = tmp_path / "plain.zarr"
+    make_synthetic_dataset(plain, episodes=3, attempts_per_episode=3, resolution=16, seed=0)
+    make_split(plain, train=3, eval=3, seed=0, negatives_per_image=1)
+    code, out, err = cli("evaluate", str(tmp_path / "run"), "--data", str(plain), "--json")
+    d = json.loads(out)
+    assert code == 0 and d["dense_gt_mse"] is None and "no ground-truth" in d["dense_gt_absent"]
+
+
+@pytest.mark.parametrize("args,message", [
+    ([], "nothing to evaluate"),
+    (["--sim", "--resolution", "32"], "trained on 16x16"),
+    (["--data", "MISSING"], "no such dataset"),
+    (["--sim", "--camera", "big"], "--camera"),
+])
+def test_evaluate_bad_input_is_one_line(gt_data, tmp_path, cli, args, message):
+    from sslbench.train import train
+
+    train(TrainConfig(data=str(gt_data), epochs=1, network=TINY), tmp_path / "run", progress=False)
+    args = [str(tmp_path / "missing.zarr") if a == "MISSING" else a for a in args]
+    code, out, err = cli("evaluate", str(tmp_path / "run"), *args)
+    assert code == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_evaluate_bad_checkpoint(tmp_path, cli):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    code, out, err = cli("evaluate", str(bad), "--sim")
+    assert code == 2 and "checkpoint" in err and "Traceback" not in err
+    code, out, err = cli("evaluate", str(tmp_path), "--sim")
+    assert code == 2 and "not a run directory" in err
+
+
+def test_closed_loop_evaluation_plays_the_same_bins_for_every_policy(tmp_path):
+    """A few attempts at 16x16: the heuristic and random baselines are cached, the model's rate is its own."""
+    from sslbench.model.checkpoint import Policy
+    from sslbench.sim.evaluate import SimEvalConfig, baseline_rates, evaluate_model, run_policy, baseline_policy
+
+    cfg = SimEvalConfig(resolution=16, attempts=4, camera_width=80, camera_height=60, objects="3")
+    res = evaluate_model(Policy(ConvSAC(TINY)), cfg, cache_dir=tmp_path)
+    assert res["attempts"] == 4 and 0.0 <= res["success_rate"] <= 1.0
+    assert res["heuristic"]["attempts"] == 4 and res["random"]["attempts"] == 4
+    cached = list(tmp_path.glob("sim-baselines-*.json"))
+    assert len(cached) == 1
+    assert baseline_rates(cfg, tmp_path) == json.loads(cached[0].read_text())["results"]
+    again = run_policy(cfg, baseline_policy("heuristic", cfg))
+    assert again["successes"] == res["heuristic"]["successes"]  # deterministic for the scene seed
