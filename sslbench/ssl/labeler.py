@@ -81,6 +81,13 @@ class PseudoLabeler:
             return soft_weights(selected, conf, self.soft_normalization)
         return selected.to(conf.dtype)
 
+    @torch.no_grad()
+    def forget(self, sample_index) -> None:
+        """Reset the per-sample curriculum state of ``sample_index`` (ints or a long tensor) to that of a sample
+        never seen (FlexMatch: no class remembered at any pixel; FixMatch and FreeMatch keep nothing per
+        sample). Called when a new attempt replaces a sample, e.g. in a reused online replay slot."""
+        self.thresholder.forget(torch.as_tensor(sample_index, dtype=torch.long, device=self.device))
+
     def thresholds(self, raw: bool = False) -> Tensor:
         """Current class thresholds after the lower bound: (2,) global, (H, W, 2) contextual.
 

@@ -9,6 +9,7 @@ size-1 axes) or keep them (contextual).
 Interface of a thresholder::
 
     update(q, valid, sample_index)  # fold one batch into the curriculum state (no host sync)
+    forget(sample_index)            # the samples' own state starts empty again (a reused replay slot)
     class_thresholds() -> (Hs, Ws, 2) float tensor, tau(c) before the lower bound
     state_dict() / load_state_dict(state)  # tensors only
 """
@@ -73,6 +74,9 @@ class FixedThreshold:
     def update(self, q: Tensor, valid: Tensor, sample_index: Tensor) -> None:
         return None
 
+    def forget(self, sample_index: Tensor) -> None:
+        return None
+
     def class_thresholds(self) -> Tensor:
         return self._tau
 
@@ -126,6 +130,17 @@ class FlexMatchThreshold:
         once = (torch.where(same, order[None, :], -1).amax(dim=1) == order).to(torch.int64)  # count once
         self.memory[idx] = new  # duplicate rows write identical values
         self.counts += _histogram(new, once) - _histogram(old, once)
+
+    def forget(self, sample_index: Tensor) -> None:
+        """Empty the memory of these samples (-1 at every pixel, counted as unused again): a new attempt
+        that takes over a sample's row (a reused online replay slot) starts without the old one's classes."""
+        idx = torch.as_tensor(sample_index, device=self.memory.device).long().reshape(-1)
+        old = self.memory[idx]
+        order = torch.arange(idx.shape[0], device=idx.device)
+        once = (torch.where(idx[:, None] == idx[None, :], order[None, :], -1).amax(dim=1) == order).to(torch.int64)
+        blank = torch.full_like(old, -1)
+        self.memory[idx] = blank
+        self.counts += _histogram(blank, once) - _histogram(old, once)
 
     def sigma(self) -> Tensor:
         """Counts (Hs, Ws, 3) in the order (unused, class 0, class 1), summed over pixels if global."""
@@ -190,6 +205,10 @@ class FreeMatchThreshold:
                                  self.tau_t)
         self.p_t = torch.where(seen.reshape(*shape, 1), m * self.p_t + (1 - m) * mean_p.reshape(*shape, 2),
                                self.p_t)
+
+    def forget(self, sample_index: Tensor) -> None:
+        """Nothing to forget: FreeMatch's state is an average over batches, not kept per sample."""
+        return None
 
     def class_thresholds(self) -> Tensor:
         return self.p_t / self.p_t.amax(dim=-1, keepdim=True) * self.tau_t[..., None]
