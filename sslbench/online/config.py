@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from sslbench.config import StrictModel
 from sslbench.train.config import AugmentConfig, NetworkConfig, OptimConfig, SSLConfig, TrainConfig
@@ -34,7 +34,11 @@ class ExplorationConfig(StrictModel):
 
 
 class SimConfig(StrictModel):
-    """The simulated cell the online agent grasps in (see :class:`sslbench.sim.CollectConfig`)."""
+    """The simulated cell the online agent grasps in (see :class:`sslbench.sim.CollectConfig`).
+
+    ``robot: panda`` loads a Franka Panda that must reach every grasp first (:mod:`sslbench.sim.panda`;
+    an unreachable grasp is a failed attempt). The default ``floating`` is left out of the dump, so the
+    config (and the run id) of a run made before the field existed is unchanged."""
 
     objects: str = Field("10-12", description="objects per bin, N or LO-HI, from the online object set")
     scene_set: Literal["online", "offline"] = "online"
@@ -42,6 +46,8 @@ class SimConfig(StrictModel):
     camera_width: int = Field(320, ge=32, le=1280)
     camera_height: int = Field(240, ge=24, le=960)
     noise: bool = Field(False, description="depth noise on the rendered frames")
+    robot: Literal["floating", "panda"] = Field("floating", description="floating: the suction cup alone; panda: "
+                                                "a Franka Panda must reach each grasp")
 
     @field_validator("objects")
     @classmethod
@@ -51,24 +57,35 @@ class SimConfig(StrictModel):
         parse_object_count(v)
         return v
 
+    @model_validator(mode="after")
+    def _panda_view(self) -> "SimConfig":
+        if self.robot == "panda" and self.camera_height > self.camera_width:
+            raise ValueError("robot panda needs camera_height <= camera_width (taller images see the arm's base)")
+        return self
 
-class OnlineConfig(StrictModel):
-    """Everything one online run needs; written fully resolved to ``RUN_DIR/config.json``."""
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        data = handler(self)
+        if self.robot == "floating":
+            data.pop("robot", None)
+        return data
 
-    kind: Literal["online"] = "online"
+
+class AgentConfig(StrictModel):
+    """How the online agent acts and learns: the part of a run that a physical cell and the simulated loop
+    share (:class:`sslbench.online.Agent`; ``RUN_DIR/agent.json``)."""
+
     init: str = Field(..., description="warm-start checkpoint (sslbench pretrain)")
     seed: int = 0
     device: str = "cpu"
     threads: int | None = Field(None, ge=1, description="torch intra-op threads; None leaves torch's default")
-    bins: int = Field(60, ge=1, description="episodes (bins) to run")
     max_attempts_per_bin: int = Field(15, ge=1, le=15, description="an episode ends when clear or after this many")
-    train_steps_per_attempt: int = Field(10, ge=0, description="interleaved training steps after each attempt")
+    train_steps_per_attempt: int = Field(10, ge=0, description="training steps per grasp attempt (interleaved, "
+                                         "or the background thread's ratio)")
     replay_capacity: int = Field(500, ge=1, description="replay buffer size (FIFO); also the PseudoLabeler's num_samples")
     window: int = Field(15, ge=1, description="SR/BCR over the latest this many bins")
     policy_net: Literal["train", "ema"] = Field("train", description="the network that acts: the trained one or its EMA")
     exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
-    sim: SimConfig = Field(default_factory=SimConfig)
-    dataset: bool = Field(True, description="ingest the episode logs into RUN_DIR/dataset when the run ends")
     network: NetworkConfig | None = Field(None, description="None: the checkpoint's (it must match it otherwise)")
     optim: OptimConfig = Field(default_factory=lambda: OptimConfig(lr=1e-5))
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
@@ -81,5 +98,20 @@ class OnlineConfig(StrictModel):
                            ssl=self.ssl, init=self.init)
 
 
+class OnlineConfig(AgentConfig):
+    """Everything one simulated online run needs; written fully resolved to ``RUN_DIR/config.json``."""
+
+    kind: Literal["online"] = "online"
+    bins: int = Field(60, ge=1, description="episodes (bins) to run")
+    sim: SimConfig = Field(default_factory=SimConfig)
+    dataset: bool = Field(True, description="ingest the episode logs into RUN_DIR/dataset when the run ends")
+
+    def agent_config(self) -> AgentConfig:
+        """The agent's part of this config."""
+        return AgentConfig(**{k: getattr(self, k) for k in AgentConfig.model_fields})
+
+
 #: config keys that may change when a run directory is resumed
 RESUMABLE_CHANGES = ("bins", "device", "threads", "dataset", "init")
+#: agent settings that may change when an agent's run directory is resumed
+AGENT_RESUMABLE_CHANGES = ("device", "threads", "init")
