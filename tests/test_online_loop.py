@@ -160,3 +160,43 @@ def test_replay_buffer_is_a_fifo_ring_and_samples_by_seed():
     copy = ReplayBuffer(3, (4, 4))
     copy.load_state_dict(buf.state_dict())
     assert copy.added == 5 and torch.equal(copy.states, buf.states) and torch.equal(copy.actions, buf.actions)
+
+
+def test_online_loop_honours_sim_robot_panda(warm_start, tmp_path, monkeypatch):
+    """``sim.robot: panda`` reaches the simulated cell of every bin (its logs say so); the default stays out
+    of config.json, as before the setting existed."""
+    from sslbench.dataset import DatasetStore
+    from sslbench.online.loop import run_online
+    from sslbench.sim import panda
+
+    loads = []
+    real = panda.load_panda
+
+    def counting(client, bin_id):
+        loads.append(client)
+        return real(client, bin_id)
+
+    monkeypatch.setattr(panda, "load_panda", counting)
+    sim = {"objects": "4-5", "resolution": 32, "camera_width": 160, "camera_height": 120, "robot": "panda"}
+    res = run_online(tiny(warm_start, sim=sim), tmp_path / "panda", progress=False)
+    assert res["status"] == "ok" and len(loads) == 2  # one arm per bin
+    assert json.loads((tmp_path / "panda" / "config.json").read_text())["sim"]["robot"] == "panda"
+    store = DatasetStore.open(tmp_path / "panda" / "dataset")
+    assert store.meta.source.generator["robot"] == "panda" and store.num_attempts == res["attempts"]
+    reasons = {store.attempt(i).extras["reason"] for i in range(store.num_attempts)}
+    from sslbench.sim.suction import PICK_REASONS
+
+    assert reasons <= set(PICK_REASONS)
+    loads.clear()
+    run_online(tiny(warm_start, dataset=False), tmp_path / "floating", progress=False)
+    assert loads == [] and "robot" not in json.loads((tmp_path / "floating" / "config.json").read_text())["sim"]
+
+
+def test_sim_robot_is_validated(warm_start):
+    from sslbench.config import validate
+    from sslbench.errors import UserError
+
+    with pytest.raises(UserError, match="sim.robot"):
+        validate(OnlineConfig, {"init": str(warm_start), "sim": {"robot": "ur5"}})
+    with pytest.raises(UserError, match="camera_height"):
+        validate(OnlineConfig, {"init": str(warm_start), "sim": {"robot": "panda", "camera_height": 400}})

@@ -98,7 +98,7 @@ LOSS_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseu
 RESERVED_EXTRAS = ("color", "depth", "grasp_point", "orientation", "success", "pixel", "gt_q", "gt_action",
                    "stamp_ns", "score", "explored")
 #: per-bin line keys end_bin() info may not replace
-RESERVED_INFO = ("attempts", "successes", "cleared", "explored", "")
+RESERVED_INFO = ("attempts", "successes", "cleared", "explored")
 
 
 # -- setup -------------------------------------------------------------------------------------------
@@ -503,8 +503,9 @@ class Agent:
             raise UserError(f"train(steps) takes a number >= 0, got {steps}")
         if n == 0 or len(self.buffer) == 0 or self.status != "ok":
             return 0
+        # journaled before it runs: a resume completes a call that a crash interrupted
+        write_json(self._journal() / "steps.json", {"steps": int(self._period["steps"]) + n})
         self._train(n)
-        write_json(self._journal() / "steps.json", {"steps": int(self._period["steps"])})
         return n
 
     def start_training(self, ratio: int | None = None) -> None:

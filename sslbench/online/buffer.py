@@ -4,7 +4,8 @@ Each attempt is stored as the network's state tensor (7, H, W), its heightmap pi
 executed Euler action (3,) and the reward 0/1, in slot ``attempt number % capacity``. The slot is the
 sample's ``index`` in a :class:`sslbench.train.step.Batch`, i.e. its row in the PseudoLabeler's
 per-sample curriculum state (``num_samples = capacity``); a new attempt that overwrites a slot takes
-over that row, whose FlexMatch memory it replaces the first time it is drawn.
+over that row, and the agent empties the row first (:meth:`sslbench.ssl.PseudoLabeler.forget`), so none
+of the old attempt's FlexMatch classes survive where the new one is not confident.
 """
 
 from __future__ import annotations

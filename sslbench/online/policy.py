@@ -12,7 +12,8 @@ Rule ``epsilon_greedy`` (the default), per attempt, in this order:
 3. otherwise the candidate of maximal Q, with its action.
 
 Rule ``greedy``: step 3 alone (no taboo, no epsilon): the paper's "the action having the best grasp
-quality is selected". All draws come from ``run_episode``'s policy stream, seeded from (seed, bin).
+quality is selected". All draws come from the bin's policy stream, seeded from (seed, bin)
+(:func:`sslbench.online.agent.policy_rng`, the stream the simulator's episode loop gives a policy).
 """
 
 from __future__ import annotations
