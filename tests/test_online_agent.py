@@ -153,8 +153,9 @@ def test_bad_input_is_one_clear_error_and_changes_nothing(warm_start, tmp_path):
             agent.observe(False, pixel=[1, 2])
         with pytest.raises(UserError, match="JSON-able"):
             agent.observe(False, thing=object())
-        with pytest.raises(UserError, match="takes a bool"):
-            agent.observe("yes")
+        for bad in ("yes", np.array([True]), 2):
+            with pytest.raises(UserError, match="takes a bool"):
+                agent.observe(bad)
         assert agent.bin_attempts == [] and len(agent.buffer) == 0  # nothing happened
         agent.observe(cell.execute(g))
         with pytest.raises(UserError, match=r"observe\(\) without a pending act\(\)"):

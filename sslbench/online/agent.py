@@ -456,7 +456,7 @@ class Agent:
         self._check_trainer()
         if self._pending is None:
             raise UserError("observe() without a pending act(); call act(color, depth) first")
-        if not isinstance(success, (bool, np.bool_)) and success not in (0, 1):
+        if not (isinstance(success, (bool, np.bool_)) or (isinstance(success, (int, np.integer)) and success in (0, 1))):
             raise UserError(f"observe(success) takes a bool, got {success!r}")
         bad = sorted(set(extras) & set(RESERVED_EXTRAS))
         if bad:
