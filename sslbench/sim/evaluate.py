@@ -6,15 +6,19 @@ last one capped so that exactly ``attempts`` attempts are made) and counts succe
 The scenes depend on ``(seed, episode)`` only, so every policy starts from the same bins; what a bin looks
 like after its first attempt depends on what the policy removed.
 
-Every policy picks its grasp the same way, by :class:`GreedyPicker`: the allowed pixel of maximal quality
+The model picks its grasp by :class:`GreedyPicker`: the allowed pixel of maximal quality
 with the action there, where *allowed* is the inner bin minus the failure taboo of
 :mod:`sslbench.online.policy` (no retry within ``taboo_radius_m`` of a failure of this bin since its last
 success: a failed suction attempt leaves the scene as it was, so a deterministic policy would otherwise
-repeat it until the bin's attempts are used up). The policies differ only in their quality and action maps:
+repeat it until the bin's attempts are used up). The policies, all on the same bins:
 
 - ``model``: a checkpoint's network, ``Q(s, pi(s))`` and its actor's deterministic action ``pi(s)``
   (:func:`sslbench.model.load_policy`; the EMA weights);
-- ``heuristic``: the analytic suction-quality map and head-on action of :func:`sslbench.sim.policies.suction_quality`;
+- ``heuristic``: the collection heuristic without exploration (:class:`sslbench.sim.policies.HeuristicPolicy`
+  at epsilon 0: a draw from the best pixels of the analytic suction-quality map, ~ q^4, with the head-on
+  action there). Its own draw already varies the pixel after a failure, so it needs no taboo; run through
+  the greedy picker instead (argmax of the same map, with the taboo) it succeeds less (62.5% against 69.5%
+  on 200 attempts at 64x64), so the stronger of the two is the baseline;
 - ``random``: :class:`sslbench.sim.policies.RandomPolicy` (a random inner pixel and orientation; no taboo).
 
 The default scene seed (:data:`HELD_OUT_SEED`) is one no recipe collects training data with.
@@ -89,18 +93,6 @@ class GreedyPicker:
         return self._policy(obs, rng)
 
 
-class HeuristicQuality:
-    """``(color, height, normals) -> (q, euler)`` of the analytic suction-quality map at ``pixel_size``."""
-
-    def __init__(self, pixel_size: float):
-        self.pixel_size = pixel_size
-
-    def __call__(self, color, height, normals) -> tuple[np.ndarray, np.ndarray]:
-        from sslbench.sim.policies import Observation, suction_quality
-
-        return suction_quality(Observation(color, height, normals, self.pixel_size))
-
-
 def _collect_config(cfg: SimEvalConfig):
     from sslbench.sim.collect import CollectConfig
 
@@ -138,12 +130,10 @@ def run_policy(cfg: SimEvalConfig, policy, progress: Callable[[int], None] | Non
 
 
 def baseline_policy(name: str, cfg: SimEvalConfig):
-    from sslbench.sim.policies import RandomPolicy
+    from sslbench.sim.policies import HeuristicPolicy, RandomPolicy
 
     if name == "heuristic":
-        from sslbench.sim.cell import pixel_size
-
-        return GreedyPicker(HeuristicQuality(pixel_size(cfg.resolution)), cfg.taboo_radius_m)
+        return HeuristicPolicy(epsilon=0.0)
     if name == "random":
         return RandomPolicy()
     raise ValueError(name)
