@@ -52,6 +52,7 @@ class PixelEncoder(nn.Module):
         super().__init__()
         widths = list(cfg.widths)
         self.height_scale = cfg.height_scale
+        self.state_skip = cfg.state_skip
         self.down = nn.ModuleList()
         cin = IN_CHANNELS
         for w in widths:
@@ -85,7 +86,10 @@ class PixelEncoder(nn.Module):
     def forward(self, s: Tensor) -> Tensor:
         x = self.features(s)
         b, _, h, w = x.shape
-        return to_maps(pointwise(self.out, to_columns(x)), b, h, w)
+        emb = to_maps(pointwise(self.out, to_columns(x)), b, h, w)
+        if self.state_skip:  # the pixel's own state beside its embedding, channel-major like the columns
+            emb = to_maps(torch.cat([to_columns(emb), to_columns(self.normalize(s))]), b, h, w)
+        return emb
 
 
 def to_columns(maps: Tensor) -> Tensor:
@@ -123,6 +127,12 @@ def run_head(head: nn.Sequential, first: Tensor) -> Tensor:
     return x
 
 
+def embedding_channels(cfg: NetworkConfig) -> int:
+    """Channels of the pixel embedding the heads read: ``embed_dim`` (+ the 7 state channels with
+    ``state_skip``)."""
+    return cfg.embed_dim + (IN_CHANNELS if cfg.state_skip else 0)
+
+
 class ConvSAC(nn.Module):
     """Pixel encoder + Gaussian actor head + critic head; see the module docstring for the equations."""
 
@@ -130,8 +140,9 @@ class ConvSAC(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.encoder = PixelEncoder(cfg)
-        self.actor_head = _head(cfg.embed_dim, cfg.head_hidden, 6)
-        self.critic_head = _head(cfg.embed_dim + 3, cfg.head_hidden, 1)
+        emb_dim = embedding_channels(cfg)
+        self.actor_head = _head(emb_dim, cfg.head_hidden, 6)
+        self.critic_head = _head(emb_dim + 3, cfg.head_hidden, 1)
         low = torch.tensor(cfg.euler_low, dtype=torch.float32)
         high = torch.tensor(cfg.euler_high, dtype=torch.float32)
         self.register_buffer("action_mid", ((high + low) / 2).view(1, 3, 1, 1), persistent=False)
@@ -145,7 +156,7 @@ class ConvSAC(nn.Module):
         return list(self.actor_head.parameters())
 
     def encode(self, s: Tensor) -> Tensor:
-        """State (B, 7, H, W) -> pixel embedding (B, E, H, W)."""
+        """State (B, 7, H, W) -> pixel embedding (B, E, H, W) (E = :func:`embedding_channels`)."""
         return self.encoder(s)
 
     def actor(self, emb: Tensor) -> tuple[Tensor, Tensor]:

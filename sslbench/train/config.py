@@ -18,6 +18,8 @@ class NetworkConfig(StrictModel):
                               description="U-Net encoder widths per level")
     embed_dim: int = Field(64, description="pixel embedding channels")
     head_hidden: int = Field(64, description="hidden channels of the 1x1 actor and critic heads")
+    state_skip: bool = Field(False, description="the heads also read the pixel's own (normalized) state: the "
+                             "embedding a head sees is [encoder output, rgb, normals, height] (docs/learning.md)")
     height_scale: float = Field(10.0, gt=0, description="input normalisation: height channel in metres times this")
     log_std_min: float = -5.0
     log_std_max: float = 2.0

@@ -1,14 +1,31 @@
 """Offline dense pretraining (paper, Technical Details, "Offline training").
 
 On offline-scene data with approximate ground truth per pixel (``gt_q`` (H, W), ``gt_action`` (H, W, 3) =
-the Euler angles that meet the surface along its negative normal):
+the Euler angles that meet the surface along its negative normal, clipped into the network's Euler bounds):
 
-    L_critic = mean_pixels BCE(Q(s, A_gt), Q_gt)          (encoder + critic head; from the critic's logits)
-    L_actor  = mean_pixels || pi(s) - clip(A_gt) ||^2      (actor head; embedding detached)
+    L_critic = mean_pixels BCE(Q(s, A_gt), Q_gt)                         (encoder + critic head; logits)
+             [+ the same at the actor's own action and at a perturbed one, labelled by the seal cone]
+    L_actor  = Gaussian NLL of A_gt under pi(.|s), on upright object pixels    (actor head [+ encoder])
 
-``pi(s)`` is the deterministic (mean) action; ``A_gt`` is clipped into the network's Euler bounds. No
-augmentation. The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
-``collect --policy model:PATH`` and ``train --init`` start from.
+The choices (:class:`DenseLossConfig`; docs/learning.md measures each one):
+
+- ``critic_actions: cone`` also scores the critic at the actor's deterministic action ``pi(s)`` and at a
+  random tilt of ``A_gt`` (uniform up to ``perturb_max_deg``), each against the ground truth *at that
+  action*, ``Q_gt * [angle(a, A_gt) < cone_deg]`` (:func:`cone_labels`): the seal holds within the cup's
+  cone around the true normal (checked against the simulator in docs/learning.md). Scored only at
+  ``A_gt`` (``ground_truth``) the critic never sees another action and reads ~1 wherever the ground truth
+  is 1, whatever the actor proposes.
+- ``actor_loss: nll`` fits the whole Gaussian (mean and log-std, in the pre-squash space) to ``A_gt``, so the
+  warm start explores as much as its error is; ``mse`` (the deterministic mean alone) leaves the log-std
+  at its initial value, std 1 (a ~45 degree tilt noise in every sample the sparse actor loss takes later).
+- ``actor_pixels: upright_objects`` averages the actor loss over object pixels whose true normal is within
+  the Euler bounds; ``all`` also over the floor (most of the image), which swamps the objects.
+- ``actor_trains_encoder`` lets the actor loss reach the shared encoder (the sparse losses keep the actor on
+  the detached embedding, as the paper's actor reads the critic's pixel embedding).
+
+No augmentation. The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
+``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
+size it was trained on.
 """
 
 from __future__ import annotations
@@ -17,6 +34,7 @@ import copy
 import math
 import time
 from pathlib import Path
+from typing import Literal
 
 import torch
 from pydantic import Field
@@ -24,6 +42,17 @@ from pydantic import Field
 from sslbench.config import StrictModel
 from sslbench.errors import UserError
 from sslbench.train.config import NetworkConfig, OptimConfig
+
+
+class DenseLossConfig(StrictModel):
+    """How dense pretraining scores the actor and the critic (module docstring)."""
+
+    critic_actions: Literal["ground_truth", "cone"] = "cone"
+    cone_deg: float = Field(25.0, gt=0, le=90, description="the cup's seal cone (SuctionConfig.max_angle_deg)")
+    perturb_max_deg: float = Field(40.0, gt=0, le=90, description="largest tilt of the perturbed action")
+    actor_loss: Literal["nll", "mse"] = "nll"
+    actor_pixels: Literal["upright_objects", "all"] = "upright_objects"
+    actor_trains_encoder: bool = False
 
 
 class PretrainConfig(StrictModel):
@@ -36,6 +65,7 @@ class PretrainConfig(StrictModel):
     threads: int | None = Field(None, ge=1)
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
+    loss: DenseLossConfig = Field(default_factory=DenseLossConfig)
 
 
 def load_dense(cfg: PretrainConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -70,9 +100,55 @@ def dense_critic_loss(logit: torch.Tensor, gt_q: torch.Tensor) -> torch.Tensor:
     return bce_with_logits(logit, gt_q.clamp(0.0, 1.0)).mean()
 
 
-def dense_actor_loss(action: torch.Tensor, gt_action: torch.Tensor) -> torch.Tensor:
-    """Mean squared error between the deterministic action map and the ground-truth action map."""
-    return (action - gt_action).pow(2).mean()
+def cone_labels(gt_q: torch.Tensor, action: torch.Tensor, gt_action: torch.Tensor, cone_deg: float) -> torch.Tensor:
+    """The ground truth at ``action`` (B, 3, H, W): ``gt_q`` where its approach is within ``cone_deg`` of the
+    ground-truth action's, 0 elsewhere."""
+    from sslbench.model.convsac import approach_angle_deg
+
+    return gt_q * (approach_angle_deg(action, gt_action) < cone_deg).to(gt_q.dtype)
+
+
+def tilted(gt_action: torch.Tensor, max_deg: float, generator: torch.Generator) -> torch.Tensor:
+    """``gt_action`` with roll and pitch moved by a random tilt: a uniform angle up to ``max_deg`` in a uniform
+    direction, per pixel (the exact angle to ``gt_action`` is what :func:`cone_labels` measures)."""
+    b, _, h, w = gt_action.shape
+    kw = dict(generator=generator, device=gt_action.device, dtype=gt_action.dtype)
+    angle = torch.rand(b, 1, h, w, **kw) * math.radians(max_deg)
+    direction = torch.rand(b, 1, h, w, **kw) * (2 * math.pi)
+    offset = torch.cat([angle * direction.cos(), angle * direction.sin(), torch.zeros_like(angle)], dim=1)
+    return gt_action + offset
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` (B, H, W) over ``mask`` (B, H, W) (0 when the mask is empty)."""
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def dense_actor_loss(action: torch.Tensor, gt_action: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error between the deterministic action map and the ground-truth action map, over ``mask``."""
+    return masked_mean((action - gt_action).pow(2).mean(dim=1), mask)
+
+
+def dense_actor_nll(mean: torch.Tensor, log_std: torch.Tensor, gt_u: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Gaussian negative log-likelihood of the ground-truth action in the pre-squash space ``gt_u`` under the
+    actor's ``(mean, log_std)`` (all (B, 3, H, W)), per dimension, without its constant, over ``mask``."""
+    nll = 0.5 * ((gt_u - mean) / log_std.exp()).pow(2) + log_std
+    return masked_mean(nll.mean(dim=1), mask)
+
+
+def unsquash(net, action: torch.Tensor, limit: float = 0.995) -> torch.Tensor:
+    """The pre-squash value whose squash is ``action`` (inside the bounds by a margin: atanh(+-1) is infinite)."""
+    return torch.atanh(((action - net.action_mid) / net.action_half).clamp(-limit, limit))
+
+
+def actor_mask(states: torch.Tensor, gt_action: torch.Tensor, net, pixels: str) -> torch.Tensor:
+    """(B, H, W) float: where the actor loss counts (``DenseLossConfig.actor_pixels``)."""
+    if pixels == "all":
+        return torch.ones_like(states[:, 6])
+    from sslbench.sim.policies import FLOOR_THRESHOLD
+
+    within = ((gt_action - net.action_mid).abs() <= net.action_half * 0.999).all(dim=1)
+    return ((states[:, 6] > FLOOR_THRESHOLD) & within).to(states.dtype)
 
 
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
@@ -89,6 +165,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     states, gt_q, gt_action = load_dense(cfg)
+    raw_action = torch.nan_to_num(gt_action)
     torch.manual_seed(cfg.seed)
     net = ConvSAC(cfg.network).to(device).train()
     ema = copy.deepcopy(net).requires_grad_(False).eval()
@@ -96,6 +173,10 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     high = torch.tensor(cfg.network.euler_high).view(1, 3, 1, 1)
     gt_action = torch.maximum(torch.minimum(torch.nan_to_num(gt_action), high), low)
     states, gt_q, gt_action = states.to(device), torch.nan_to_num(gt_q).to(device), gt_action.to(device)
+    loss = cfg.loss
+    # the actor loss counts where the true action is inside the bounds (before clipping), on objects
+    mask = actor_mask(states, raw_action.to(device), net, loss.actor_pixels)
+    gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, 0, 1))
     o = cfg.optim
     adam = dict(lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
     critic_opt = torch.optim.Adam(net.critic_parameters(), **adam)
@@ -114,11 +195,22 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
             for i in range(steps):
                 idx = perm[i * bsz:(i + 1) * bsz]
                 emb = net.encode(states[idx])
-                critic_loss = dense_critic_loss(net.critic_logits(emb, gt_action[idx]), gt_q[idx])
-                actor_loss = dense_actor_loss(net.deterministic(emb.detach()), gt_action[idx])
+                a_gt, q_gt, m = gt_action[idx], gt_q[idx], mask[idx]
+                mean, log_std = net.actor(emb if loss.actor_trains_encoder else emb.detach())
+                critic_loss = dense_critic_loss(net.critic_logits(emb, a_gt), q_gt)
+                if loss.critic_actions == "cone":
+                    for a in (net.squash(mean).detach(), tilted(a_gt, loss.perturb_max_deg, gen)):
+                        critic_loss = critic_loss + dense_critic_loss(net.critic_logits(emb, a),
+                                                                      cone_labels(q_gt, a, a_gt, loss.cone_deg))
+                    critic_loss = critic_loss / 3
+                if loss.actor_loss == "nll":
+                    actor_loss = dense_actor_nll(mean, log_std, unsquash(net, a_gt), m)
+                else:
+                    actor_loss = dense_actor_loss(net.squash(mean), a_gt, m)
                 critic_opt.zero_grad(set_to_none=True)
                 actor_opt.zero_grad(set_to_none=True)
-                actor_loss.backward(inputs=net.actor_parameters())
+                actor_inputs = net.actor_parameters() + (list(net.encoder.parameters()) if loss.actor_trains_encoder else [])
+                actor_loss.backward(inputs=actor_inputs, retain_graph=loss.actor_trains_encoder)
                 critic_loss.backward(inputs=net.critic_parameters())
                 critic_opt.step()
                 actor_opt.step()
@@ -131,7 +223,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
             bar.update(task, advance=1, description=f"critic {c:.4f} actor {a:.4f}")
     summary = {"epochs": cfg.epochs, "attempts": n, "critic_loss": history[-1]["critic_loss"],
                "actor_loss": history[-1]["actor_loss"], "wall_time_s": time.perf_counter() - t0, "device": str(device)}
-    payload = model_payload(net, ema, pretrain={"config": cfg.model_dump(mode="json"), "history": history,
-                                                "summary": summary})
+    payload = model_payload(net, ema, resolution=list(states.shape[-2:]),
+                            pretrain={"config": cfg.model_dump(mode="json"), "history": history, "summary": summary})
     write_bytes(Path(cfg.out), _save_bytes(payload))
     return summary
