@@ -71,7 +71,7 @@ def _bad_shape(f):
 
 
 @pytest.mark.parametrize("edit,expected", [
-    (_newer, "schema version 3 is newer than this sslbench's version 1"),
+    (_newer, "schema version 3 is newer than this sslbench's version 2"),
     (_bad_pixel, r"attempt 4 \(episode 'synthetic-0-00001', step 1\): pixel \(row 0, col 16\) is outside"),
     (_bad_shape, r"attempts/height has rows of shape \(15, 16\), expected \(16, 16\)"),
 ])

@@ -92,7 +92,7 @@ def test_reduced_precision_error_is_below_half_a_millimetre_and_half_a_degree(tm
     np.testing.assert_array_equal(lossless.attempt(0).normals, ep.attempts[0].normals)
 
 
-@pytest.mark.parametrize("fail_at", ["grow", "commit"])
+@pytest.mark.parametrize("fail_at", ["columns", "commit"])
 def test_interrupted_append_leaves_earlier_episodes_valid(tmp_path, monkeypatch, fail_at):
     rng = np.random.default_rng(2)
     store = new_store(tmp_path)
@@ -100,30 +100,32 @@ def test_interrupted_append_leaves_earlier_episodes_valid(tmp_path, monkeypatch,
     store.append_episode(first)
     fingerprint = store.fingerprint()
     calls = {"n": 0}
-    real_grow = store_module._grow
+    real_write = store_module._write_column
 
-    def grow_then_die(arr, n):
+    def write_then_die(arr, start, values):
         calls["n"] += 1
-        if calls["n"] == 6:  # some arrays of the second episode written, others not
+        if calls["n"] == 6:  # some arrays of the second episode grown and written, others not
             raise KeyboardInterrupt("killed mid-episode")
-        real_grow(arr, n)
+        real_write(arr, start, values)
 
     def die(self, **changes):
         raise KeyboardInterrupt("killed before the commit")
 
-    if fail_at == "grow":
-        monkeypatch.setattr(store_module, "_grow", grow_then_die)
+    if fail_at == "columns":
+        monkeypatch.setattr(store_module, "_write_column", write_then_die)
     else:
         monkeypatch.setattr(DatasetStore, "_commit", die)
     with pytest.raises(KeyboardInterrupt):
         store.append_episode(random_episode(rng, "ep1"))
     monkeypatch.undo()
 
-    back = DatasetStore.open(tmp_path / "ds", mode="a")
+    assert any("rows past the committed" in line for line in validate_store(tmp_path / "ds"))
+    back = DatasetStore.open(tmp_path / "ds", mode="a")  # the writer trims the arrays back
     assert (back.num_attempts, back.num_episodes) == (3, 1)
     assert not back.has_episode("ep1")
     assert back.fingerprint() == fingerprint
-    validate_store(back)
+    assert not any("rows past" in line for line in validate_store(back))
+    assert back.raw_array("attempts", "color").shape[0] == 3
     second = random_episode(rng, "ep1", attempts=2)
     assert back.append_episode(second) == range(3, 5)
     validate_store(tmp_path / "ds")
@@ -132,27 +134,67 @@ def test_interrupted_append_leaves_earlier_episodes_valid(tmp_path, monkeypatch,
     np.testing.assert_array_equal(again.attempt(0).color, first.attempts[0].color)
 
 
-def test_half_written_chunks_past_the_commit_are_harmless(tmp_path):
-    """Map chunks of new attempts are written in place (not replaced atomically): a crash can leave
-    them half-written, and that must not matter, since they lie past the committed count."""
+def test_a_write_killed_mid_file_leaves_the_old_file(tmp_path, monkeypatch):
+    """Every file is replaced by a rename: a kill before the rename leaves the committed chunk as it
+    was (and a hidden temporary file, which the next writer removes)."""
+    from sslbench.dataset import zarrio
+
     rng = np.random.default_rng(3)
     store = new_store(tmp_path)
     first = random_episode(rng, "ep0")
     store.append_episode(first)
     fingerprint = store.fingerprint()
+
+    def no_rename(tmp, path, exclusive):
+        raise RuntimeError("killed before the rename")
+
+    monkeypatch.setattr(zarrio, "_rename", no_rename)
+    monkeypatch.setattr(zarrio, "_discard", lambda tmp: None)  # a kill leaves the temporary file behind
+    with pytest.raises(RuntimeError, match="killed before the rename"):
+        store.append_episode(random_episode(rng, "ep1"))
+    monkeypatch.undo()
     root = tmp_path / "ds"
-    for name, dims in (("color", 4), ("height", 3), ("normals", 4)):  # attempts 3, 4 killed mid-write
-        for i in (3, 4):
-            (root / "attempts" / name / ".".join(["c", str(i)] + ["0"] * (dims - 1))).write_bytes(b"\x02\x01junk")
+    assert list(root.rglob("*.partial"))
     back = DatasetStore.open(root, mode="a")
     assert back.num_attempts == 3 and back.fingerprint() == fingerprint
+    assert not list(root.rglob("*.partial"))
     validate_store(back)
     second = random_episode(rng, "ep1", attempts=2)
     assert back.append_episode(second) == range(3, 5)
     validate_store(root)
     again = DatasetStore.open(root)
     np.testing.assert_array_equal(again.attempt(4).color, second.attempts[1].color)
-    np.testing.assert_array_equal(again.attempt(3).color, second.attempts[0].color)
+    np.testing.assert_array_equal(again.attempt(0).color, first.attempts[0].color)
+
+
+def test_files_follow_the_umask(tmp_path):
+    import os
+
+    old = os.umask(0o027)
+    try:
+        store = new_store(tmp_path)
+        store.append_episode(random_episode(np.random.default_rng(0), "ep0"))
+    finally:
+        os.umask(old)
+    modes = {oct(p.stat().st_mode & 0o777) for p in (tmp_path / "ds").rglob("*") if p.is_file()}
+    assert modes == {oct(0o640)}
+
+
+def test_plain_zarr_reads_real_rows_in_metres(tmp_path):
+    import zarr
+
+    rng = np.random.default_rng(8)
+    store = new_store(tmp_path)
+    ep = random_episode(rng, "ep0", attempts=5)
+    store.append_episode(ep)
+    root = zarr.open_group(str(tmp_path / "ds"), mode="r")
+    height = root["attempts/height"]
+    assert height.shape == (5, *HW) and height.dtype == np.float32 and root["attempts/reward"].shape == (5,)
+    assert np.abs(height[:] - np.stack([a.height for a in ep.attempts])).max() <= 0.5e-4 + 1e-7
+    normals = np.asarray(root["attempts/normals"][:]).transpose(0, 2, 3, 1) * root["attempts/normals"].attrs["scale_factor"]
+    assert angle_deg(normals / np.linalg.norm(normals, axis=-1, keepdims=True),
+                     np.stack([a.normals for a in ep.attempts])).max() < 0.5
+    assert root.attrs["sslbench"]["committed"] == {"attempts": 5, "episodes": 1}
 
 
 @pytest.mark.parametrize("field,mutate,expected", [
@@ -174,7 +216,7 @@ def test_bad_attempt_is_refused_before_anything_is_written(tmp_path, field, muta
     assert "episode 'ep1'" in str(info.value) and "\n" not in str(info.value)
     back = DatasetStore.open(tmp_path / "ds")
     assert back.num_attempts == 3 and back.fingerprint() == before
-    assert not list((tmp_path / "ds" / "attempts" / "color").glob("c.3.*"))  # no map row of the bad episode
+    assert back.raw_array("attempts", "color").shape[0] == 3  # no map row of the bad episode
 
 
 def test_duplicate_episode_and_read_only_store_are_refused(tmp_path):
@@ -206,7 +248,7 @@ def test_open_errors_name_the_problem(tmp_path):
     root = json.loads(meta_file.read_text())
     root["attributes"]["sslbench"]["meta"]["schema_version"] = 7
     meta_file.write_text(json.dumps(root))
-    with pytest.raises(UserError, match="schema version 7 is newer than this sslbench's version 1"):
+    with pytest.raises(UserError, match="schema version 7 is newer than this sslbench's version 2"):
         DatasetStore.open(tmp_path / "ds")
 
 
@@ -258,9 +300,9 @@ def test_damaged_files_are_user_errors(tmp_path):
     with pytest.raises(UserError, match="array attempts/normals is missing"):
         DatasetStore.open(missing)
     shutil.copytree(data, truncated)
-    chunk = truncated / "attempts" / "color" / "c.3.0.0.0"
+    chunk = truncated / "attempts" / "color" / "c" / "0" / "0" / "0" / "0"
     chunk.write_bytes(chunk.read_bytes()[:10])
-    with pytest.raises(UserError, match="chunk of row 3 is corrupt"):
+    with pytest.raises(UserError, match="attempts/color is unreadable"):
         validate_store(truncated)
 
 

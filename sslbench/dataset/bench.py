@@ -1,4 +1,4 @@
-"""Dataset figures for ``sslbench bench``: split load time and bytes on disk per attempt."""
+"""Dataset figures for ``sslbench bench``: split load time, bytes on disk per attempt, files per store."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from sslbench.benchmarks import Figure
+from sslbench.dataset.store import MAP_CHUNK
 
 RESOLUTION = 128
 LOAD_ATTEMPTS = 900
@@ -42,13 +43,26 @@ def write_dataset(path: Path, episodes: int, seed: int, noise: dict | None, copi
 
 
 def bytes_figure(name: str, path: Path, attempts: int, target: bool) -> Figure:
+    """Bytes on disk per attempt as ``du`` counts them (allocated filesystem blocks, every file of the store)."""
     size, allocated = file_bytes(path)
-    per = size / attempts
+    per = allocated / attempts
     return Figure(name=name, value=per / 1000.0, unit="KB/attempt",
-                  target=f"<= {BYTES_TARGET / 1000:.0f} KB at 128x128" if target else "reported",
+                  target=f"<= {BYTES_TARGET / 1000:.0f} KB at 128x128 (allocated)" if target else "reported",
                   ok=(per <= BYTES_TARGET) if target else None,
-                  detail=f"{attempts} attempts, all files of the store; {allocated / attempts / 1000:.1f} KB "
-                         f"allocated in filesystem blocks")
+                  detail=f"{attempts} attempts, all files of the store, allocated in filesystem blocks as du "
+                         f"counts; {size / attempts / 1000:.1f} KB of file contents")
+
+
+def files_figure(path: Path, attempts: int) -> Figure:
+    """Files in a store of LOAD_ATTEMPTS attempts (``--quick``: counted in a smaller one, scaled)."""
+    files = sum(1 for f in path.rglob("*") if f.is_file())
+    value = files * LOAD_ATTEMPTS / attempts
+    detail = (f"{files} files in a {attempts}-attempt store with splits ({MAP_CHUNK} attempts per chunk of each "
+              f"map array, 1024 per chunk of the small arrays)")
+    if attempts != LOAD_ATTEMPTS:
+        detail = f"quick: scaled x{LOAD_ATTEMPTS / attempts:g} from {detail}"
+    return Figure(name="dataset.files_per_900_attempts", value=float(value), unit="files", target="reported",
+                  ok=None, detail=detail)
 
 
 def run(quick: bool) -> list[Figure]:
@@ -65,7 +79,7 @@ def run(quick: bool) -> list[Figure]:
         n = write_dataset(clean, clean_episodes, 0, None, copies=copies)
         make_split(clean, train=load_attempts, eval=0, seed=0)
         # every attempt is stored on its own, so copies take as much room as distinct attempts
-        figures = [bytes_figure("dataset.bytes_per_attempt", clean, n, True)]
+        figures = [bytes_figure("dataset.bytes_per_attempt", clean, n, True), files_figure(clean, n)]
         n_noisy = write_dataset(noisy, noisy_episodes, 1, NOISE)
         figures.append(bytes_figure("dataset.bytes_per_attempt_noisy", noisy, n_noisy, False))
         start = time.perf_counter()

@@ -2,6 +2,11 @@
 
 Height as uint16 steps of ``height_step_m`` above ``-height_offset_m`` (error <= step / 2);
 normals as int8 ``round(127 * n)``, renormalized on read (error < 0.4 degree).
+
+Schema version 2 stores height through a zarr filter (:mod:`sslbench.dataset.zarrio`), so readers get
+float32 metres back; :func:`encode_height` / :func:`decode_height` are the same arithmetic, used to
+read schema version 1 stores and HDF5 exports (which held the uint16 values themselves). Normals
+are stored as int8 in both versions.
 """
 
 from __future__ import annotations
@@ -59,3 +64,4 @@ def decode_normals(stored: np.ndarray, storage: StorageMeta) -> np.ndarray:
     n = stored.astype(np.float32)
     norm = np.sqrt(np.einsum("...i,...i->...", n, n))[..., None]
     return n / np.maximum(norm, np.float32(1e-6))
+

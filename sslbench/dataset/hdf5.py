@@ -1,9 +1,12 @@
-"""HDF5 export and import: the same layout as the zarr store, stored values copied bit for bit.
+"""HDF5 export and import: the same layout as the zarr store, the values every reader sees.
 
 The file has groups ``attempts/``, ``episodes/`` and ``splits/<name>/`` with the committed rows of
 each array, and two root attributes holding JSON: ``sslbench`` (meta, committed counts, splits) and
-``user``. Both directions write to a temporary path and rename it at the end, after validation, so
-a failure leaves nothing behind.
+``user``. Height is float32 metres as the store gives it (already quantized as ``meta.storage`` says,
+so importing it stores the same uint16 values again: the round trip is lossless); normals are the
+stored values. Exports of schema version 1 held the uint16 height values; import decodes them. Both
+directions write to a temporary path and rename it at the end, after validation, so a failure
+leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -16,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
+from sslbench.atomic import create_exclusive, temp_path
 from sslbench.config import validate as validate_model
-from sslbench.dataset.schema import DatasetMeta
+from sslbench.dataset.schema import SCHEMA_VERSION, DatasetMeta
+from sslbench.dataset.encoding import decode_height
 from sslbench.dataset.store import (
-    SMALL_CHUNK,
     SPLIT_ARRAYS,
     DatasetStore,
-    create_array,
+    _write_column,
     check_schema_version,
-    direct_chunks,
     looks_like_hdf5,
 )
 from sslbench.errors import UserError
@@ -63,8 +66,8 @@ def export_hdf5(path: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     if out.exists() and not overwrite:
         raise UserError(f"{out}: already exists; choose another --out or pass --force")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
+    tmp = temp_path(out)
+    os.close(create_exclusive(tmp))  # mode 0666 less the umask, as the renamed file keeps it
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["sslbench"] = json.dumps(store.attributes["sslbench"], sort_keys=True)
@@ -95,32 +98,36 @@ def _read_info(f, where: Path) -> tuple[dict, dict]:
         raise UserError(f"{where}: not an sslbench HDF5 export (no valid 'sslbench' attribute)") from None
     if not isinstance(info, dict) or "meta" not in info or "committed" not in info:
         raise UserError(f"{where}: not an sslbench HDF5 export ('sslbench' attribute lacks meta/committed)")
-    check_schema_version(where, info["meta"].get("schema_version"))
+    check_schema_version(where, info["meta"].get("schema_version"), any_version=True)
     return info, user
 
 
-def _copy_group(f, store_group, group: str, n: int, where: Path, level: int) -> None:
-    """Create each array of HDF5 group ``group`` in the zarr group and copy its rows."""
+def _copy_group(f, store: DatasetStore, group: str, n: int, where: Path, legacy: bool) -> None:
+    """Copy the rows of each array of HDF5 group ``group`` into the store's array of that name."""
     if group not in f:
         raise UserError(f"{where}: group {group!r} is missing")
+    st = store.meta.storage
     for name, ds in f[group].items():
         if ds.shape[0] != n:
             raise UserError(f"{where}: {group}/{name} has {ds.shape[0]} rows, expected {n}")
+        if group == "attempts" and name in ("gt_q", "gt_action"):
+            store._ensure_gt_arrays(True)
+        try:
+            arr = store.raw_array(group, name)
+        except UserError:
+            raise UserError(f"{where}: {group}/{name} is not an array of an sslbench dataset") from None
+        if tuple(ds.shape[1:]) != tuple(arr.shape[1:]):
+            raise UserError(f"{where}: {group}/{name} has rows of shape {tuple(ds.shape[1:])}, expected "
+                            f"{tuple(arr.shape[1:])}")
         is_string = h5_is_string(ds)
-        dtype = str if is_string else ds.dtype
-        tail = tuple(ds.shape[1:])
-        chunk_rows = 1 if len(tail) >= 2 else SMALL_CHUNK
-        arr = create_array(store_group, name, tail, dtype, chunk_rows, level, rows=n)
-        direct = direct_chunks(arr)
         for start in range(0, n, BLOCK):
             stop = min(n, start + BLOCK)
             values = ds[start:stop]
             if is_string:
                 values = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values], dtype=object)
-            if direct is not None:
-                direct.write(start, values)
-            else:
-                arr[start:stop] = values
+            elif legacy and name in ("height", "background_height"):
+                values = decode_height(values, st)
+            _write_column(arr, start, values)
 
 
 def h5_is_string(ds) -> bool:
@@ -132,7 +139,6 @@ def h5_is_string(ds) -> bool:
 def import_hdf5(file: str | os.PathLike, out: str | os.PathLike) -> Path:
     """Rebuild a zarr store at ``out`` from an HDF5 export; validated before it appears at ``out``."""
     import h5py
-    import zarr
 
     from sslbench.dataset.validate import validate_store
 
@@ -150,21 +156,21 @@ def import_hdf5(file: str | os.PathLike, out: str | os.PathLike) -> Path:
             info, user = _read_info(f, file)
             meta = validate_model(DatasetMeta, info["meta"], where=f"{file}: meta")
             n, e = int(info["committed"]["attempts"]), int(info["committed"]["episodes"])
+            legacy = int(info["meta"].get("schema_version")) < SCHEMA_VERSION
+            meta = meta.model_copy(update={"schema_version": SCHEMA_VERSION})
             store_dir = tmp / "data"
-            DatasetStore.create(store_dir, meta)
-            root = zarr.open_group(str(store_dir), mode="r+")
-            level = meta.storage.zstd_level
-            _copy_group(f, root["attempts"], "attempts", n, file, level)
-            _copy_group(f, root["episodes"], "episodes", e, file, level)
+            store = DatasetStore.create(store_dir, meta)
+            _copy_group(f, store, "attempts", n, file, legacy)
+            _copy_group(f, store, "episodes", e, file, legacy)
+            store._write_attributes({**info, "meta": meta.model_dump(mode="json"), "splits": {}}, user)
             for name, g in f.get("splits", {}).items():
-                sg = root["splits"].require_group(name)
-                for key in SPLIT_ARRAYS:
-                    values = np.asarray(g[key][:])
-                    arr = create_array(sg, key, values.shape[1:], values.dtype, max(1, min(65536, len(values))), level,
-                                        rows=len(values))
-                    if len(values):
-                        arr[:] = values
-            root.attrs.update({"sslbench": {**info, "meta": meta.model_dump(mode="json")}, "user": user})
+                split = info.get("splits", {}).get(name)
+                if split is None:
+                    raise UserError(f"{file}: splits/{name} is not in the 'sslbench' attribute's splits")
+                arrays = {key: np.asarray(g[key][:]) for key in SPLIT_ARRAYS}
+                store.write_split(name, arrays["indices"], {k: v for k, v in split.items()
+                                                            if k not in ("size", "negatives")},
+                                  arrays["neg_image"], arrays["neg_pixels"], arrays["neg_actions"])
         validate_store(store_dir)
         os.replace(store_dir, out)
     except (OSError, KeyError) as exc:

@@ -39,31 +39,43 @@ class SplitTensors:
 def fill_states(store: DatasetStore, indices: np.ndarray, out: np.ndarray, threads: int | None = None) -> None:
     """Decode attempts ``indices`` into ``out`` (N, 7, H, W) float32, blocks in parallel threads.
 
-    Reading, Blosc decoding and the numpy conversions release the GIL; blocks write disjoint rows.
-    ``threads`` defaults to torch's intra-op thread count (at most 4).
+    Attempts are read in store order (a block is then a few contiguous slices of the arrays) and
+    put in their places in ``out``. Reading, Blosc decoding and the numpy conversions release the GIL;
+    blocks write disjoint rows. ``threads`` defaults to torch's intra-op thread count (at most 4).
     """
     from concurrent.futures import ThreadPoolExecutor
 
     import torch
 
+    indices = np.asarray(indices, dtype=np.int64)
+    order = np.argsort(indices, kind="stable")
+    in_order = bool(np.all(order == np.arange(len(order))))
+
+    def block(start: int) -> None:
+        rows = order[start:start + BLOCK]
+        if in_order:
+            fill_block(store, indices[rows], out[start:start + len(rows)])
+        else:
+            view = np.empty((len(rows), *out.shape[1:]), dtype=out.dtype)
+            fill_block(store, indices[rows], view)
+            out[rows] = view
+
     starts = range(0, len(indices), BLOCK)
     workers = max(1, min(len(starts), threads or min(4, torch.get_num_threads())))
     if workers == 1:
         for start in starts:
-            fill_block(store, indices[start:start + BLOCK], out[start:start + BLOCK])
+            block(start)
         return
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(lambda start: fill_block(store, indices[start:start + BLOCK], out[start:start + BLOCK]),
-                      starts))
+        list(pool.map(block, starts))
 
 
 def fill_block(store: DatasetStore, idx: np.ndarray, view: np.ndarray) -> None:
     """Decode attempts ``idx`` into ``view`` (len(idx), 7, H, W)."""
-    st = store.meta.storage
     np.multiply(store.read_rows("color", idx), np.float32(1.0 / 255.0), out=view[:, 0:3])
     normals = view[:, 3:6]
     np.copyto(normals, store.read_rows("normals", idx), casting="unsafe")
-    if st.normals == "int8":  # renormalize: 1 / |n| per pixel, in place
+    if store.meta.storage.normals == "int8":  # renormalize: 1 / |n| per pixel, in place
         inv = np.square(normals[:, 0])
         inv += np.square(normals[:, 1])
         inv += np.square(normals[:, 2])
@@ -71,12 +83,7 @@ def fill_block(store: DatasetStore, idx: np.ndarray, view: np.ndarray) -> None:
         np.maximum(inv, np.float32(1e-6), out=inv)
         np.reciprocal(inv, out=inv)
         normals *= inv[:, None]
-    height = store.read_rows("height", idx)
-    if st.height == "uint16":
-        np.multiply(height, np.float32(st.height_step_m), out=view[:, 6])
-        view[:, 6] -= np.float32(st.height_offset_m)
-    else:
-        view[:, 6] = height
+    view[:, 6] = store.read_rows("height", idx)
 
 
 def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | None = None) -> SplitTensors:

@@ -17,8 +17,11 @@ from pydantic import Field, field_validator, model_validator
 
 from sslbench.config import StrictModel
 
-#: Major version of the on-disk layout. A store with a larger version is refused.
-SCHEMA_VERSION = 1
+#: Major version of the on-disk layout. A store with a larger version is refused; version 1 (one chunk
+#: per attempt, uint16/int8 arrays, arrays grown in steps of 1024 rows) is converted by
+#: ``sslbench dataset upgrade``. Version 2: chunks of 16 attempts, height and normals float32 arrays
+#: quantized by a FixedScaleOffset filter, every array as long as the committed count.
+SCHEMA_VERSION = 2
 
 
 @dataclass

@@ -11,9 +11,9 @@ import os
 
 import numpy as np
 
-from sslbench.dataset import checks
-from sslbench.dataset.encoding import decode_height, decode_normals, height_dtype, normals_dtype
-from sslbench.dataset.store import DatasetStore
+from sslbench.dataset import checks, zarrio
+from sslbench.dataset.encoding import decode_normals
+from sslbench.dataset.store import EPISODE_ARRAYS, DatasetStore, array_spec
 from sslbench.errors import UserError
 
 BLOCK = 256
@@ -21,49 +21,33 @@ BLOCK = 256
 
 def expected_arrays(store: DatasetStore) -> dict[tuple[str, str], tuple[tuple[int, ...], str | None]]:
     """(group, name) -> (shape after axis 0, dtype or None for strings) of every array a store must have."""
-    h, w = store.shape
-    st = store.meta.storage
-    out: dict[tuple[str, str], tuple[tuple[int, ...], str | None]] = {
-        ("attempts", "color"): ((3, h, w), "uint8"),
-        ("attempts", "height"): ((h, w), height_dtype(st)),
-        ("attempts", "normals"): ((3, h, w), normals_dtype(st)),
-        ("attempts", "pixel"): ((2,), "int32"),
-        ("attempts", "euler"): ((3,), "float32"),
-        ("attempts", "reward"): ((), "uint8"),
-        ("attempts", "episode"): ((), "int32"),
-        ("attempts", "step"): ((), "int32"),
-        ("attempts", "extras"): ((), None),
-        ("episodes", "id"): ((), None),
-        ("episodes", "scene_seed"): ((), "int64"),
-        ("episodes", "source_log"): ((), None),
-        ("episodes", "first"): ((), "int64"),
-        ("episodes", "count"): ((), "int32"),
-        ("episodes", "background_color"): ((3, h, w), "uint8"),
-        ("episodes", "background_height"): ((h, w), height_dtype(st)),
-    }
-    if store.has_gt:
-        out[("attempts", "gt_q")] = ((h, w), "float32")
-        out[("attempts", "gt_action")] = ((3, h, w), "float32")
+    out: dict[tuple[str, str], tuple[tuple[int, ...], str | None]] = {}
+    for group, names in (("attempts", store.attempt_array_names()), ("episodes", EPISODE_ARRAYS)):
+        for name in names:
+            tail, dtype, _, _ = array_spec(store.meta, name)
+            out[(group, name)] = (tail, None if dtype is str else dtype)
     return out
 
 
-def check_layout(store: DatasetStore) -> None:
-    """Every array exists with the right row shape and dtype, and holds at least the committed rows."""
+def check_layout(store: DatasetStore) -> list[str]:
+    """Every array exists with the right row shape and dtype, and holds the committed rows."""
+    notes = []
     for (group, name), (tail, dtype) in expected_arrays(store).items():
-        try:
-            arr = store.raw_array(group, name)
-        except KeyError:
-            raise UserError(f"{store.path}: array {group}/{name} is missing") from None
-        except Exception as exc:  # noqa: BLE001 - unreadable metadata
-            raise UserError(f"{store.path}: array {group}/{name} is unreadable ({type(exc).__name__})") from None
+        arr = store.raw_array(group, name)
         if tuple(arr.shape[1:]) != tail:
             raise UserError(f"{store.path}: {group}/{name} has rows of shape {tuple(arr.shape[1:])}, "
                             f"expected {tail} (resolution {store.shape[0]}x{store.shape[1]})")
-        if dtype is not None and np.dtype(arr.dtype) != np.dtype(dtype):
+        if dtype is not None and (zarrio.is_string_array(arr) or np.dtype(arr.dtype) != np.dtype(dtype)):
             raise UserError(f"{store.path}: {group}/{name} has dtype {arr.dtype}, expected {dtype}")
+        if dtype is None and not zarrio.is_string_array(arr):
+            raise UserError(f"{store.path}: {group}/{name} has dtype {arr.dtype}, expected strings")
         need = store.num_attempts if group == "attempts" else store.num_episodes
         if arr.shape[0] < need:
             raise UserError(f"{store.path}: {group}/{name} has {arr.shape[0]} rows but {need} are committed")
+        if arr.shape[0] > need:
+            notes.append(f"{group}/{name}: {arr.shape[0] - need} rows past the committed {need} (an interrupted "
+                         f"append; the next append removes them)")
+    return notes
 
 
 def check_episodes(store: DatasetStore) -> None:
@@ -123,13 +107,13 @@ def check_values(store: DatasetStore) -> None:
         idx = np.arange(start, min(n, start + BLOCK))
         where = attempt_namer(store, start)
         store.read_rows("color", idx)  # decodes every chunk: a damaged file is an error
-        checks.check_heights(where, decode_height(store.read_rows("height", idx), st), st)
-        normals = decode_normals(store.read_rows("normals", idx).transpose(0, 2, 3, 1), st)
-        checks.check_normals(where, normals)
+        checks.check_heights(where, store.read_rows("height", idx), st)
+        checks.check_normals(where, decode_normals(store.read_rows("normals", idx).transpose(0, 2, 3, 1), st))
         if store.has_gt:
             checks.check_ground_truth(where, store.read_rows("gt_q", idx), store.read_rows("gt_action", idx))
     ids = store.episode_ids
-    bg = decode_height(store.read_rows("background_height", np.arange(store.num_episodes), "episodes"), st)
+    bg = store.read_rows("background_height", np.arange(store.num_episodes), "episodes")
+    store.read_rows("background_color", np.arange(store.num_episodes), "episodes")
     checks.check_heights(lambda e: f"episode {ids[e]!r}", bg, st, "background_height")
 
 
@@ -180,8 +164,9 @@ def validate_store(path: str | os.PathLike | DatasetStore) -> list[str]:
     """Run every check; returns one line per thing checked, raises :class:`UserError` on a problem."""
     store = path if isinstance(path, DatasetStore) else DatasetStore.open(path)
     lines = [f"schema version {store.meta.schema_version}, metadata valid ({store.meta.source.kind})"]
-    check_layout(store)
+    notes = check_layout(store)
     lines.append(f"layout: {len(expected_arrays(store))} arrays, resolution {store.shape[0]}x{store.shape[1]}")
+    lines.extend(notes)
     check_episodes(store)
     lines.append(f"episodes: {store.num_episodes} with unique ids, consistent with {store.num_attempts} attempts")
     check_values(store)
