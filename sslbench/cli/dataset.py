@@ -1,4 +1,4 @@
-"""``sslbench dataset info|show|validate|split|export|import|synthetic``."""
+"""``sslbench dataset info|show|validate|split|export|import|upgrade|synthetic``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from pathlib import Path
 
 import typer
 
-dataset_app = typer.Typer(help="Inspect, validate, split and convert grasp-attempt datasets.", no_args_is_help=True)
+dataset_app = typer.Typer(help="Inspect, validate, split, convert and upgrade grasp-attempt datasets.",
+                          no_args_is_help=True)
 
 
 def register(app: typer.Typer) -> None:
@@ -134,6 +135,20 @@ def import_(
     from sslbench.dataset.hdf5 import import_hdf5
 
     typer.echo(f"wrote {import_hdf5(file, out)}")
+
+
+@dataset_app.command("upgrade")
+def upgrade(data: Path = typer.Argument(..., help="dataset store of an older schema version")) -> None:
+    """Convert a dataset of an older schema version to the current one, in place (validated before the swap)."""
+    from sslbench.dataset.upgrade import upgrade_store
+
+    summary = upgrade_store(data, progress=True)
+    if summary["from"] == summary["to"]:
+        typer.echo(f"{data}: already at schema version {summary['to']}" +
+                   ("; finished an interrupted upgrade" if summary["changed"] else "; nothing to do"))
+        return
+    typer.echo(f"{data}: upgraded from schema version {summary['from']} to {summary['to']} "
+               f"({summary['attempts']} attempts in {summary['episodes']} episodes)")
 
 
 @dataset_app.command("synthetic")
