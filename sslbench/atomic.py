@@ -16,9 +16,10 @@ from typing import Any
 TMP_SUFFIX = ".tmp"
 
 
-def temp_path(path: Path, suffix: str = TMP_SUFFIX) -> Path:
-    """A fresh temporary name beside ``path``: ``.NAME.<random>.tmp`` (hidden, never a valid target name)."""
-    return path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}{suffix}")
+def temp_path(path: Path, suffix: str = TMP_SUFFIX, kind: str = "") -> Path:
+    """A fresh temporary name beside ``path``: ``.NAME.<pid>-<random>[.kind].tmp`` (hidden; the pid lets
+    :func:`remove_dead_leftovers` tell a killed writer's leftover from a live writer's file)."""
+    return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}{'.' + kind if kind else ''}{suffix}")
 
 
 def create_exclusive(path: Path) -> int:
@@ -27,8 +28,15 @@ def create_exclusive(path: Path) -> int:
 
 
 def write_bytes(path: str | os.PathLike, data: bytes, fsync: bool = True) -> None:
+    from sslbench.errors import UserError
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory; give the file to write")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise UserError(f"{path.parent}: is a file, not a folder to write {path.name} in") from None
     tmp = temp_path(path)
     try:
         with os.fdopen(create_exclusive(tmp), "wb") as f:
@@ -53,23 +61,37 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
     write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
-def clean_leftovers(directory: str | os.PathLike, name: str, suffixes: tuple[str, ...] = (TMP_SUFFIX, ".partial")) -> int:
-    """Remove what killed atomic writes of ``directory/name`` left behind (``.name.*.tmp`` / ``.partial``).
-
-    Call it only while no other process writes ``name`` (the caller holds the target's lock or has
-    just checked the target does not exist). Returns the number of leftovers removed.
-    """
+def remove_dead_leftovers(path: str | os.PathLike, suffixes: tuple[str, ...] = (TMP_SUFFIX, ".partial")) -> int:
+    """Remove the temporary files and folders (``.NAME.<pid>-*.tmp`` / ``.partial``, see
+    :func:`temp_path`) that killed writers of ``path`` left beside it; those of a live process are kept.
+    Returns how many were removed."""
     import shutil
 
-    d = Path(directory)
+    p = Path(path)
     removed = 0
-    if not d.is_dir():
+    if not p.parent.is_dir():
         return 0
-    for p in d.glob(f".{name}.*"):
-        if p.name.endswith(suffixes):
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
-            removed += 1
+    for leftover in p.parent.glob(f".{p.name}.*"):
+        if not leftover.name.endswith(suffixes):
+            continue
+        pid_text = leftover.name[len(p.name) + 2:].split("-", 1)[0]
+        if not pid_text.isdigit() or _alive(int(pid_text)):
+            continue
+        if leftover.is_dir() and not leftover.is_symlink():
+            shutil.rmtree(leftover, ignore_errors=True)
+        else:
+            leftover.unlink(missing_ok=True)
+        removed += 1
     return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

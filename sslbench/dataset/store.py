@@ -27,13 +27,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
+from sslbench.atomic import remove_dead_leftovers, temp_path
 from sslbench.config import validate as validate_model
 from sslbench.dataset import checks, zarrio
+from sslbench.dataset.lock import WriterLock
 from sslbench.dataset.encoding import decode_normals, encode_normals, normals_dtype
 from sslbench.dataset.schema import SCHEMA_VERSION, Attempt, DatasetMeta, Episode
 from sslbench.errors import UserError
@@ -52,6 +55,9 @@ SPLIT_ARRAYS = ("indices", "neg_image", "neg_pixels", "neg_actions")
 #: Attributes of attempts/normals when stored as int8, for readers other than sslbench.
 NORMALS_INT8_ATTRS = {"encoding": "int8 round(127 * n); read as value / 127, then normalize to unit length",
                       "scale_factor": 1.0 / 127.0}
+#: What :meth:`DatasetStore.fingerprint` leaves out: nothing training sees depends on them.
+FINGERPRINT_META_EXCLUDED = ("created", "tool_version", "schema_version")
+FINGERPRINT_ARRAYS_EXCLUDED = ("extras", "id", "source_log")
 #: Schema versions that ``sslbench dataset upgrade`` converts.
 UPGRADABLE = (1,)
 
@@ -113,6 +119,16 @@ def _unreadable(where: str, exc: BaseException) -> UserError:
     return UserError(f"{where} is unreadable ({type(exc).__name__}{': ' + text if text else ''})")
 
 
+def _publish(tmp: Path, path: Path) -> None:
+    """Rename the finished store ``tmp`` to ``path`` (an empty directory there is replaced)."""
+    try:
+        os.rename(tmp, path)
+    except OSError as exc:
+        if path.exists():
+            raise UserError(f"{path}: another writer created it meanwhile; rerun to append to it") from None
+        raise UserError(f"{path}: cannot create the dataset ({exc.strerror})") from None
+
+
 def _resize(arr, rows: int) -> None:
     """Set the array's length (axis 0) to ``rows``."""
     if arr.shape[0] != rows:
@@ -135,12 +151,13 @@ class DatasetStore:
         self.path = path
         self._group = group
         self._mode = mode
+        self._lock: WriterLock | None = None
         attrs = group.attrs.asdict()
         self._info: dict = attrs["sslbench"]
         self._user: dict = attrs.get("user", {})
         self.meta: DatasetMeta = validate_model(DatasetMeta, self._info["meta"], where=f"{path}: meta")
-        self._attempts = _ArrayCache(self, "attempts")
-        self._episodes = _ArrayCache(self, "episodes")
+        self._attempts = _ArrayCache(path, group, "attempts", self.meta)
+        self._episodes = _ArrayCache(path, group, "episodes", self.meta)
         self._open_arrays()
         e = self.num_episodes
         ids = self.column("id", "episodes") if e else []
@@ -150,25 +167,44 @@ class DatasetStore:
     # ----------------------------------------------------------------- creation and opening
     @classmethod
     def create(cls, path: str | os.PathLike, meta: DatasetMeta) -> "DatasetStore":
-        """A new, empty store at ``path`` (which must not exist or be an empty directory)."""
+        """A new, empty store at ``path`` (which must not exist or be an empty directory).
+
+        The store is built in a hidden directory beside ``path`` and renamed into place complete, so
+        a kill (or Ctrl-C) during creation leaves no half-made dataset at ``path``, only the hidden
+        directory, which the next :meth:`create` removes. Returns the store opened for appending
+        (holding the writer lock).
+        """
         p = Path(path)
         if p.exists() and (p.is_file() or any(p.iterdir())):
             raise UserError(f"{p}: already exists; choose a new dataset path")
         meta = validate_model(DatasetMeta, meta.model_dump() if isinstance(meta, DatasetMeta) else meta, "meta")
         zarrio.check_codecs()
-        group = zarrio.open_group(p, mode="w-")
-        h, w = meta.shape
-        a = group.create_group("attempts")
-        e = group.create_group("episodes")
-        group.create_group("splits")
-        for g, name in [(a, n) for n in ATTEMPT_ARRAYS] + [(e, n) for n in EPISODE_ARRAYS]:
-            tail, dtype, rows, filters = array_spec(meta, name)
-            arr = zarrio.create_array(g, name, (0, *tail), (rows, *tail), dtype, meta.storage.zstd_level, filters)
-            if name == "normals" and meta.storage.normals == "int8":
-                arr.attrs.update(NORMALS_INT8_ATTRS)
-        info = {"meta": meta.model_dump(mode="json"), "committed": {"attempts": 0, "episodes": 0}, "splits": {}}
-        group.update_attributes({"sslbench": info, "user": {}})
-        return cls(p, group, "a")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"{p.parent}: cannot create the dataset's folder ({exc.strerror})") from None
+        remove_dead_leftovers(p)
+        tmp = temp_path(p, zarrio.PARTIAL, kind="create")
+        try:
+            group = zarrio.open_group(tmp, mode="w-")
+            h, w = meta.shape
+            a = group.create_group("attempts")
+            e = group.create_group("episodes")
+            group.create_group("splits")
+            for g, name in [(a, n) for n in ATTEMPT_ARRAYS] + [(e, n) for n in EPISODE_ARRAYS]:
+                tail, dtype, rows, filters = array_spec(meta, name)
+                arr = zarrio.create_array(g, name, (0, *tail), (rows, *tail), dtype, meta.storage.zstd_level,
+                                          filters)
+                if name == "normals" and meta.storage.normals == "int8":
+                    arr.attrs.update(NORMALS_INT8_ATTRS)
+            info = {"meta": meta.model_dump(mode="json"), "committed": {"attempts": 0, "episodes": 0},
+                    "splits": {}}
+            group.update_attributes({"sslbench": info, "user": {}})
+            _publish(tmp, p)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return cls.open(p, mode="a")
 
     @classmethod
     def open(cls, path: str | os.PathLike, mode: str = "r") -> "DatasetStore":
@@ -186,8 +222,21 @@ class DatasetStore:
         except Exception as exc:  # noqa: BLE001 - any damage to the zarr layout is the user's file
             raise UserError(f"{p}: not a complete sslbench dataset ({type(exc).__name__}: {exc})") from None
         if mode == "a":
+            store._lock = WriterLock(p).acquire()
             store._trim()
         return store
+
+    def close(self) -> None:
+        """Release the writer lock (also released when the store is garbage-collected or the process ends)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __enter__(self) -> "DatasetStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def _open_arrays(self) -> None:
         """Open every array a store has (reading its metadata), so damage shows at open time."""
@@ -300,7 +349,8 @@ class DatasetStore:
         where_ep = f"episode {eid!r}"
         checks.check_shape(where_ep, "background_color", ep.background_color, (*hw, 3), "uint8")
         checks.check_shape(where_ep, "background_height", ep.background_height, hw)
-        checks.check_heights(lambda i: where_ep, np.asarray(ep.background_height)[None], st, "background_height")
+        top = checks.top_of(self.meta)
+        checks.check_heights(lambda i: where_ep, np.asarray(ep.background_height)[None], st, "background_height", top)
         if not ep.attempts:
             raise UserError(f"{where_ep}: has no attempts")
         for k, att in enumerate(ep.attempts):
@@ -317,7 +367,7 @@ class DatasetStore:
         pixel = np.array([[int(a.pixel[0]), int(a.pixel[1])] for a in ep.attempts], dtype=np.int64)
         euler = np.stack([np.asarray(a.euler, np.float32) for a in ep.attempts])
         reward = np.array([a.reward for a in ep.attempts])
-        checks.check_heights(where, height, st)
+        checks.check_heights(where, height, st, top=top)
         checks.check_normals(where, normals)
         checks.check_actions(where, pixel, euler, reward, hw)
         checks.check_ground_truth(where, gt_q, gt_action)
@@ -500,6 +550,32 @@ class DatasetStore:
         normals = self._normals(self.read_rows("normals", indices).transpose(0, 2, 3, 1))
         return color, self.read_rows("height", indices), normals
 
+    def check_values(self, indices: np.ndarray, block: int = 256) -> None:
+        """Refuse corrupt stored values of attempts ``indices`` (and their episodes' backgrounds) in one
+        line: non-finite or implausible heights, non-finite actions or ground truth, pixels outside
+        the image, rewards other than 0/1. Split, export and show call it on what they read; the
+        training reader checks the tensors it loads (:func:`sslbench.dataset.reader.load_split`)."""
+        idx = np.unique(np.asarray(indices, dtype=np.int64))
+        if not idx.size:
+            return
+        self._check_index(int(idx[0]))
+        self._check_index(int(idx[-1]))
+        st, top = self.meta.storage, checks.top_of(self.meta)
+
+        def name(k: np.ndarray):
+            return lambda i: f"{self.path}: attempt {int(k[i])}"
+
+        checks.check_actions(name(idx), self.read_rows("pixel", idx), self.read_rows("euler", idx),
+                             self.read_rows("reward", idx), self.shape)
+        for start in range(0, len(idx), block):
+            part = idx[start:start + block]
+            checks.check_heights(name(part), self.read_rows("height", part), st, top=top)
+            if self.has_gt:
+                checks.check_ground_truth(name(part), self.read_rows("gt_q", part), self.read_rows("gt_action", part))
+        episodes = np.unique(self.read_rows("episode", idx))
+        checks.check_heights(lambda e: f"{self.path}: episode {int(episodes[e])}",
+                             self.read_rows("background_height", episodes, "episodes"), st, "background_height", top)
+
     # ----------------------------------------------------------------- splits
     def write_split(self, name: str, indices: np.ndarray, info: dict, neg_image: np.ndarray | None = None,
                     neg_pixels: np.ndarray | None = None, neg_actions: np.ndarray | None = None) -> None:
@@ -545,17 +621,27 @@ class DatasetStore:
 
     # ----------------------------------------------------------------- identity
     def fingerprint(self) -> str:
-        """A content hash of the committed data, metadata (less creation time) and splits."""
+        """A content hash of what training sees, reproducible across runs, machines and paths.
+
+        Covered: the metadata that describes the data (resolution, bounds, pixel size, camera, source
+        kind and generator settings, object set, noise model, storage), the committed counts, every
+        attempt's state, action and reward (and ground truth), each episode's seed, extent and
+        background, and the splits (their settings and arrays). Left out: creation time, sslbench
+        version, schema version, episode ids, source log paths, the attempts' ``extras`` (wall-clock
+        times, debug values) and user attributes.
+        """
         h = hashlib.blake2b(digest_size=16)
         meta = self.meta.model_dump(mode="json")
-        meta.pop("created", None)
-        meta.pop("tool_version", None)
+        for key in FINGERPRINT_META_EXCLUDED:
+            meta.pop(key, None)
         splits = {k: {kk: vv for kk, vv in v.items() if kk != "created"} for k, v in self.splits.items()}
         h.update(json.dumps({"meta": meta, "committed": self._info["committed"], "splits": splits},
                             sort_keys=True).encode())
         for group, names, n in (("attempts", self.attempt_array_names(), self.num_attempts),
                                 ("episodes", EPISODE_ARRAYS, self.num_episodes)):
             for name in names:
+                if name in FINGERPRINT_ARRAYS_EXCLUDED:
+                    continue
                 for block in self.blocks(group, name, n):
                     h.update(f"{group}/{name}".encode())
                     h.update(_as_bytes(block))
@@ -621,11 +707,13 @@ def array_spec(meta: DatasetMeta, name: str) -> tuple[tuple[int, ...], Any, int,
 class _ArrayCache:
     """The arrays of a zarr group, opened once (opening reads and parses zarr.json every time)."""
 
-    def __init__(self, store: DatasetStore, name: str):
-        self.store = store
+    def __init__(self, path: Path, root, name: str, meta: DatasetMeta):
+        # no reference to the DatasetStore: a cycle would keep a dropped store (and its writer lock) alive
+        self.path = path
+        self.meta = meta
         self.name = name
         with zarrio.quiet():
-            self.group = store._group[name]
+            self.group = root[name]
         self._open: dict = {}
         self._absent: set = set()
 
@@ -643,7 +731,7 @@ class _ArrayCache:
 
     def __getitem__(self, name: str):
         if name not in self._open:
-            where = f"{self.store.path}: array {self.name}/{name}"
+            where = f"{self.path}: array {self.name}/{name}"
             try:
                 with zarrio.quiet(), zarrio.write_empty_chunks():
                     arr = self.group[name]
@@ -657,7 +745,7 @@ class _ArrayCache:
         return self._open[name]
 
     def create(self, name: str):
-        meta = self.store.meta
+        meta = self.meta
         tail, dtype, rows, filters = array_spec(meta, name)
         with zarrio.write_empty_chunks():
             arr = zarrio.create_array(self.group, name, (0, *tail), (rows, *tail), dtype, meta.storage.zstd_level,

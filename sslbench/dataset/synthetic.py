@@ -219,4 +219,5 @@ def make_synthetic_dataset(path: str | os.PathLike, episodes: int, attempts_per_
         episode_range = track(episode_range, description="synthetic episodes")
     for e in episode_range:
         store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
+    store.close()
     return Path(path)

@@ -22,6 +22,7 @@ import numpy as np
 from sslbench.config import validate as validate_model
 from sslbench.dataset import zarrio
 from sslbench.dataset.encoding import decode_height, decode_normals
+from sslbench.dataset.lock import WriterLock
 from sslbench.dataset.schema import SCHEMA_VERSION, Attempt, DatasetMeta, Episode
 from sslbench.dataset.store import SPLIT_ARRAYS, UPGRADABLE, DatasetStore, read_root_attrs
 from sslbench.errors import UserError
@@ -140,6 +141,7 @@ def upgrade_store(path: str | os.PathLike, progress: bool = False) -> dict:
     if version not in UPGRADABLE:
         raise UserError(f"{p}: schema version {version} cannot be upgraded (this sslbench upgrades "
                         f"{', '.join(map(str, UPGRADABLE))} to {SCHEMA_VERSION})")
+    lock = WriterLock(p).acquire()
     old = LegacyV1(p, attrs)
     new_dir, old_dir = _names(p)
     shutil.rmtree(new_dir, ignore_errors=True)  # a killed earlier upgrade's copy
@@ -163,6 +165,8 @@ def upgrade_store(path: str | os.PathLike, progress: bool = False) -> dict:
     except BaseException:
         shutil.rmtree(new_dir, ignore_errors=True)
         raise
+    store.close()
+    lock.release()
     _move(p, old_dir)
     _move(new_dir, p)
     shutil.rmtree(old_dir)

@@ -251,10 +251,29 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     """Collect until the dataset ``cfg.out`` holds ``cfg.attempts`` attempts; returns a summary."""
     from sslbench.sim.policies import make_policy
 
+    from sslbench.dataset.lock import WriterLock
+
     t0 = time.perf_counter()
     policy = make_policy(cfg.policy, cfg.epsilon)  # a bad checkpoint path fails here, before anything is written
-    cfg.log_dir().mkdir(parents=True, exist_ok=True)
-    check_settings(cfg)
+    log_dir = cfg.log_dir()
+    new_log_dir = not log_dir.exists()
+    log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = WriterLock(log_dir).acquire()  # one collection per log folder (and so per dataset) at a time
+        check_settings(cfg)
+    except BaseException:
+        if new_log_dir:  # a refused collection leaves nothing behind
+            import shutil
+
+            shutil.rmtree(log_dir, ignore_errors=True)
+        raise
+    try:
+        return _collect(cfg, policy, t0, progress)
+    finally:
+        lock.release()
+
+
+def _collect(cfg: CollectConfig, policy, t0: float, progress: bool) -> dict:
     done = finished_episodes(cfg)
     for s in done:  # logs finished by an interrupted run
         ingest_episode(cfg, s)
