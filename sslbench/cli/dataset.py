@@ -52,6 +52,7 @@ def info(
         ("size", f"{summary['bytes'] / 1e6:.1f} MB"
                  + (f" ({summary['bytes_per_attempt'] / 1e3:.1f} KB/attempt)" if summary["attempts"] else "")),
         ("created", f"{summary['created']} by sslbench {summary['tool_version']}"),
+        ("fingerprint", summary["fingerprint"]),
     ]
     for k, v in rows:
         table.add_row(k, v)
@@ -156,14 +157,19 @@ def synthetic(
     out: Path = typer.Argument(..., help="new dataset store to create"),
     episodes: int = typer.Option(90, "--episodes", min=1),
     attempts: int = typer.Option(10, "--attempts", min=1, help="attempts per episode"),
-    resolution: int = typer.Option(128, "--resolution", min=8),
+    resolution: int = typer.Option(128, "--resolution", help="heightmap cells along a side (8 to 512)"),
     seed: int = typer.Option(0, "--seed"),
     gt: bool = typer.Option(False, "--gt", help="also store gt_q and gt_action maps"),
     noise: float = typer.Option(0.0, "--noise", help="height noise std in metres (adds color noise of 2 levels)"),
 ) -> None:
     """Make a dataset of box scenes in a bin without a simulator (for trying sslbench out)."""
+    from sslbench.dataset.schema import check_resolution
     from sslbench.dataset.synthetic import make_synthetic_dataset
+    from sslbench.errors import UserError
 
+    check_resolution(resolution, "--resolution")
+    if not noise >= 0:
+        raise UserError(f"--noise {noise}: the height noise std must be 0 or more metres")
     noise_cfg = {"height_std_m": noise, "color_std": 2.0} if noise > 0 else None
     path = make_synthetic_dataset(out, episodes, attempts, resolution, seed, with_gt=gt, noise=noise_cfg,
                                   progress=True)

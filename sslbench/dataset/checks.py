@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from sslbench.dataset.encoding import height_range
-from sslbench.dataset.schema import Attempt, StorageMeta
+from sslbench.dataset.schema import Attempt, DatasetMeta, StorageMeta
 from sslbench.errors import UserError
 
 Where = Callable[[int], str]
@@ -54,13 +54,26 @@ def check_attempt_shapes(where: str, att: Attempt, hw: tuple[int, int]) -> None:
 
 def _first(bad: np.ndarray) -> int | None:
     """Index of the first attempt whose per-attempt ``bad`` flag is set (bad: (N, ...))."""
+    if bad.shape[0] == 0:
+        return None
     flags = bad.reshape(bad.shape[0], -1).any(axis=1)
     hits = np.flatnonzero(flags)
     return int(hits[0]) if hits.size else None
 
 
-def check_heights(where: Where, height: np.ndarray, storage: StorageMeta, name: str = "height") -> None:
-    """Heights (N, H, W) in metres: finite and within what the storage can hold."""
+#: Heights may exceed the top of the bounds (``z1 - z0``) by this much (sensor noise); more is corrupt data.
+HEIGHT_MARGIN_M = 0.05
+
+
+def top_of(meta: DatasetMeta) -> float:
+    """The highest plausible height (metres above ``z0``) of a dataset: its bounds' z range plus a margin."""
+    (z0, z1) = meta.bounds[2]
+    return float(z1 - z0) + HEIGHT_MARGIN_M
+
+
+def check_heights(where: Where, height: np.ndarray, storage: StorageMeta, name: str = "height",
+                  top: float | None = None) -> None:
+    """Heights (N, H, W) in metres: finite, within what the storage can hold and (with ``top``) no higher."""
     i = _first(~np.isfinite(height))
     if i is not None:
         n_bad = int((~np.isfinite(height[i])).sum())
@@ -70,6 +83,11 @@ def check_heights(where: Where, height: np.ndarray, storage: StorageMeta, name: 
     if i is not None:
         raise UserError(f"{where(i)}: {name} ranges {float(height[i].min()):.4f}..{float(height[i].max()):.4f} m, "
                         f"outside the storable {lo:.4f}..{hi:.4f} m")
+    if top is not None:
+        i = _first(height > top)
+        if i is not None:
+            raise UserError(f"{where(i)}: {name} reaches {float(height[i].max()):.4f} m, above the bounds' "
+                            f"top ({top - HEIGHT_MARGIN_M:.4f} m + {HEIGHT_MARGIN_M} m margin)")
 
 
 def check_normals(where: Where, normals: np.ndarray) -> None:

@@ -40,4 +40,5 @@ def dataset_info(path: str | os.PathLike) -> dict:
         "tool_version": meta.tool_version,
         "bytes": size,
         "bytes_per_attempt": size / n if n else None,
+        "fingerprint": store.fingerprint(),
     }

@@ -109,6 +109,9 @@ def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | No
     pixel = store.column("pixel")
     euler = store.column("euler")
     reward = store.column("reward")
+    check_split(store, name, indices, states.numpy(), pixel[indices], euler[indices], reward[indices],
+                None if gt_q is None else gt_q.numpy(), None if gt_action is None else gt_action.numpy(),
+                arrays["neg_actions"][keep])
     return SplitTensors(
         states=states,
         pixels=torch.from_numpy(pixel[indices].astype(np.int64)),
@@ -121,6 +124,24 @@ def load_split(path: str | os.PathLike | DatasetStore, name: str, size: int | No
         gt_q=gt_q,
         gt_action=gt_action,
     )
+
+
+def check_split(store: DatasetStore, name: str, indices: np.ndarray, states: np.ndarray, pixel: np.ndarray,
+                euler: np.ndarray, reward: np.ndarray, gt_q: np.ndarray | None, gt_action: np.ndarray | None,
+                neg_actions: np.ndarray) -> None:
+    """Refuse a split whose loaded values training must not see (NaN/inf or implausible heights,
+    non-finite actions or ground truth, pixels outside the image, rewards other than 0/1), in one line
+    naming the attempt: corrupt data is an error, not a diverged run."""
+    from sslbench.dataset import checks
+
+    def where(i: int) -> str:
+        return f"{store.path}: split {name!r} attempt {int(indices[i])}"
+
+    checks.check_actions(where, pixel, euler, reward, store.shape)
+    checks.check_heights(where, states[:, 6], store.meta.storage, top=checks.top_of(store.meta))
+    checks.check_ground_truth(where, gt_q, gt_action)
+    if neg_actions.size and not np.isfinite(neg_actions).all():
+        raise UserError(f"{store.path}: split {name!r}: negative actions have non-finite values")
 
 
 def _torch_dataset_base():

@@ -24,6 +24,19 @@ from sslbench.config import StrictModel
 SCHEMA_VERSION = 2
 
 
+#: Heightmaps larger than this are refused (a 100000 x 100000 map would need tens of GiB; collect caps at 512 too).
+MAX_RESOLUTION = 512
+MIN_RESOLUTION = 8
+
+
+def check_resolution(value: int, what: str) -> None:
+    """A heightmap size given by the user, within MIN_RESOLUTION..MAX_RESOLUTION, or a one-line UserError."""
+    from sslbench.errors import UserError
+
+    if not MIN_RESOLUTION <= value <= MAX_RESOLUTION:
+        raise UserError(f"{what} {value}: heightmaps must be {MIN_RESOLUTION} to {MAX_RESOLUTION} cells along a side")
+
+
 @dataclass
 class Attempt:
     """One grasp attempt: state, action at one pixel, reward (and optional ground-truth maps)."""
@@ -126,8 +139,8 @@ class DatasetMeta(StrictModel):
     @field_validator("resolution")
     @classmethod
     def _hw(cls, v: list[int]) -> list[int]:
-        if len(v) != 2 or min(v) < 1:
-            raise ValueError("resolution must be [H, W] with positive sizes")
+        if len(v) != 2 or min(v) < 1 or max(v) > MAX_RESOLUTION:
+            raise ValueError(f"resolution must be [H, W] with sizes 1 to {MAX_RESOLUTION}")
         return v
 
     @field_validator("bounds")

@@ -36,6 +36,7 @@ def render_attempt(path: str | os.PathLike, index: int, out: str | os.PathLike) 
     import matplotlib.pyplot as plt
 
     store = DatasetStore.open(path)
+    store.check_values(np.array([store._check_index(index)]))
     att = store.attempt(index)
     episode, step = store.episode_of(index)
     record = store.episode_record(episode)

@@ -98,6 +98,7 @@ def make_split(path: str | os.PathLike, train: int, eval: int, seed: int = 0, ne
     cfg = negatives or NegativesConfig(per_image=negatives_per_image)
     store = DatasetStore.open(path, mode="a")
     train_idx, eval_idx = assign(store, train, eval, seed, by)
+    store.check_values(np.concatenate([train_idx, eval_idx]))  # corrupt values are refused, not split
     neg_image, neg_pixels, neg_actions = eval_negatives(store, eval_idx, cfg, seed)
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     common = {"seed": int(seed), "by": by, "created": created}

@@ -30,10 +30,20 @@ def expected_arrays(store: DatasetStore) -> dict[tuple[str, str], tuple[tuple[in
 
 
 def check_layout(store: DatasetStore) -> list[str]:
-    """Every array exists with the right row shape and dtype, and holds the committed rows."""
+    """Every array exists with the right row shape and dtype, holds the committed rows, and has a chunk
+    file for each chunk of them (zarr would read a missing chunk as zeros)."""
     notes = []
     for (group, name), (tail, dtype) in expected_arrays(store).items():
         arr = store.raw_array(group, name)
+        need = store.num_attempts if group == "attempts" else store.num_episodes
+        chunks = -(-need // int(arr.chunks[0])) if need else 0
+        try:
+            present = int(arr.nchunks_initialized)
+        except Exception as exc:  # noqa: BLE001 - an unlistable array is damage
+            raise UserError(f"{store.path}: {group}/{name} cannot be listed ({type(exc).__name__})") from None
+        if present < chunks:
+            raise UserError(f"{store.path}: {group}/{name} is missing {chunks - present} of the {chunks} chunk files "
+                            f"of its {need} committed rows (deleted or lost files)")
         if tuple(arr.shape[1:]) != tail:
             raise UserError(f"{store.path}: {group}/{name} has rows of shape {tuple(arr.shape[1:])}, "
                             f"expected {tail} (resolution {store.shape[0]}x{store.shape[1]})")
@@ -41,7 +51,6 @@ def check_layout(store: DatasetStore) -> list[str]:
             raise UserError(f"{store.path}: {group}/{name} has dtype {arr.dtype}, expected {dtype}")
         if dtype is None and not zarrio.is_string_array(arr):
             raise UserError(f"{store.path}: {group}/{name} has dtype {arr.dtype}, expected strings")
-        need = store.num_attempts if group == "attempts" else store.num_episodes
         if arr.shape[0] < need:
             raise UserError(f"{store.path}: {group}/{name} has {arr.shape[0]} rows but {need} are committed")
         if arr.shape[0] > need:
@@ -107,14 +116,14 @@ def check_values(store: DatasetStore) -> None:
         idx = np.arange(start, min(n, start + BLOCK))
         where = attempt_namer(store, start)
         store.read_rows("color", idx)  # decodes every chunk: a damaged file is an error
-        checks.check_heights(where, store.read_rows("height", idx), st)
+        checks.check_heights(where, store.read_rows("height", idx), st, top=checks.top_of(store.meta))
         checks.check_normals(where, decode_normals(store.read_rows("normals", idx).transpose(0, 2, 3, 1), st))
         if store.has_gt:
             checks.check_ground_truth(where, store.read_rows("gt_q", idx), store.read_rows("gt_action", idx))
     ids = store.episode_ids
     bg = store.read_rows("background_height", np.arange(store.num_episodes), "episodes")
     store.read_rows("background_color", np.arange(store.num_episodes), "episodes")
-    checks.check_heights(lambda e: f"episode {ids[e]!r}", bg, st, "background_height")
+    checks.check_heights(lambda e: f"episode {ids[e]!r}", bg, st, "background_height", checks.top_of(store.meta))
 
 
 def check_splits(store: DatasetStore) -> list[str]:
