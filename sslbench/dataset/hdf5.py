@@ -14,12 +14,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from sslbench.atomic import create_exclusive, temp_path
+from sslbench.atomic import create_exclusive, remove_dead_leftovers, temp_path
 from sslbench.config import validate as validate_model
 from sslbench.dataset.schema import SCHEMA_VERSION, DatasetMeta
 from sslbench.dataset.encoding import decode_height
@@ -63,9 +62,13 @@ def export_hdf5(path: str | os.PathLike, out: str | os.PathLike, overwrite: bool
 
     store = DatasetStore.open(path)
     out = Path(out)
+    if out.is_dir():
+        raise UserError(f"{out}: is a directory; --out names the HDF5 file to write")
     if out.exists() and not overwrite:
         raise UserError(f"{out}: already exists; choose another --out or pass --force")
+    store.check_values(np.arange(store.num_attempts))  # corrupt values are refused, not exported
     out.parent.mkdir(parents=True, exist_ok=True)
+    remove_dead_leftovers(out)  # of killed exports
     tmp = temp_path(out)
     os.close(create_exclusive(tmp))  # mode 0666 less the umask, as the renamed file keeps it
     try:
@@ -90,6 +93,45 @@ def export_hdf5(path: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     return out
 
 
+def refuse_unsafe(f, where: Path, group=None, prefix: str = "") -> None:
+    """Refuse what would make import read other files than ``where``: external links, soft links,
+    datasets with external storage, virtual datasets; and anything but groups and datasets."""
+    import h5py
+
+    group = f if group is None else group
+    for name in group:
+        path = f"{prefix}{name}"
+        link = group.get(name, getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            raise UserError(f"{where}: {path} is an external link to {link.filename}:{link.path}; refused "
+                            "(an export holds its data itself)")
+        if isinstance(link, h5py.SoftLink):
+            raise UserError(f"{where}: {path} is a soft link to {link.path}; refused (an export has none)")
+        obj = group.get(name)
+        if isinstance(obj, h5py.Group):
+            refuse_unsafe(f, where, obj, f"{path}/")
+        elif isinstance(obj, h5py.Dataset):
+            if obj.external:
+                raise UserError(f"{where}: {path} keeps its data in external files ({obj.external[0][0]!r}); "
+                                "refused (an export holds its data itself)")
+            if obj.is_virtual:
+                raise UserError(f"{where}: {path} is a virtual dataset (data mapped from other files); refused")
+        else:
+            raise UserError(f"{where}: {path} is neither a group nor a dataset")
+
+
+def _dataset(f, path: str, where: Path):
+    """The HDF5 dataset at ``path``, or one line naming what is there instead."""
+    import h5py
+
+    obj = f.get(path)
+    if obj is None:
+        raise UserError(f"{where}: {path} is missing")
+    if not isinstance(obj, h5py.Dataset):
+        raise UserError(f"{where}: {path} is a group, expected an array")
+    return obj
+
+
 def _read_info(f, where: Path) -> tuple[dict, dict]:
     try:
         info = json.loads(f.attrs["sslbench"])
@@ -107,9 +149,10 @@ def _copy_group(f, store: DatasetStore, group: str, n: int, where: Path, legacy:
     if group not in f:
         raise UserError(f"{where}: group {group!r} is missing")
     st = store.meta.storage
-    for name, ds in f[group].items():
-        if ds.shape[0] != n:
-            raise UserError(f"{where}: {group}/{name} has {ds.shape[0]} rows, expected {n}")
+    for name in f[group]:
+        ds = _dataset(f, f"{group}/{name}", where)
+        if not ds.shape or ds.shape[0] != n:
+            raise UserError(f"{where}: {group}/{name} has {ds.shape[0] if ds.shape else 0} rows, expected {n}")
         if group == "attempts" and name in ("gt_q", "gt_action"):
             store._ensure_gt_arrays(True)
         try:
@@ -150,9 +193,12 @@ def import_hdf5(file: str | os.PathLike, out: str | os.PathLike) -> Path:
     if out.exists():
         raise UserError(f"{out}: already exists; choose a new --out")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial"))
+    remove_dead_leftovers(out)  # of killed imports
+    tmp = temp_path(out, ".partial", kind="import")
+    tmp.mkdir()
     try:
         with h5py.File(file, "r") as f:
+            refuse_unsafe(f, file)
             info, user = _read_info(f, file)
             meta = validate_model(DatasetMeta, info["meta"], where=f"{file}: meta")
             n, e = int(info["committed"]["attempts"]), int(info["committed"]["episodes"])
@@ -167,7 +213,7 @@ def import_hdf5(file: str | os.PathLike, out: str | os.PathLike) -> Path:
                 split = info.get("splits", {}).get(name)
                 if split is None:
                     raise UserError(f"{file}: splits/{name} is not in the 'sslbench' attribute's splits")
-                arrays = {key: np.asarray(g[key][:]) for key in SPLIT_ARRAYS}
+                arrays = {key: np.asarray(_dataset(f, f"splits/{name}/{key}", file)[:]) for key in SPLIT_ARRAYS}
                 store.write_split(name, arrays["indices"], {k: v for k, v in split.items()
                                                             if k not in ("size", "negatives")},
                                   arrays["neg_image"], arrays["neg_pixels"], arrays["neg_actions"])
