@@ -83,6 +83,10 @@ def read_yaml_mapping(path: str | Path, what: str, expected: str) -> dict:
         raise UserError(f"{what} {str(path)!r} not found")
     try:
         data = yaml.safe_load(path.read_text())
+    except UnicodeDecodeError:
+        raise UserError(f"{what} {path}: not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise UserError(f"{what} {path}: cannot be read ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         raise UserError(f"{what} {path}: not valid YAML" + (f" (line {line + 1})" if line is not None else "")) from None

@@ -7,6 +7,7 @@ A :class:`sslbench.errors.UserError` raised anywhere becomes one line on stderr 
 
 from __future__ import annotations
 
+import errno
 import importlib
 import sys
 
@@ -49,9 +50,38 @@ for _stage in STAGES:
     _module.register(app)
 
 
+#: OS errors that mean the disk (or quota) is full: reported in one line like a UserError.
+_FULL = {errno.ENOSPC, errno.EDQUOT}
+
+
+def _usage_error_class() -> type:
+    """click's UsageError (typer >= 0.26 vendors click and exports only its subclass BadParameter)."""
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
 def main() -> None:
+    usage_error = _usage_error_class()
     try:
-        app()
+        code = app(standalone_mode=False)
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    except usage_error as exc:  # a bad flag or argument: one line, not a box
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            typer.echo(ctx.get_help())
+            sys.exit(2)
+        command = getattr(ctx, "command_path", "sslbench") if ctx is not None else "sslbench"
+        typer.echo(f"error: {exc.format_message()} (see '{command} --help')", err=True)
+        sys.exit(2)
+    except typer.Abort:
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)
+    except OSError as exc:
+        if exc.errno not in _FULL:
+            raise
+        name = f" writing {exc.filename}" if exc.filename else ""
+        typer.echo(f"error: no space left on the device{name} ({exc.strerror}); free space and rerun "
+                   "(what was committed before is intact)", err=True)
+        sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)

@@ -35,6 +35,9 @@ def ingest(
     from sslbench.errors import UserError
     from sslbench.ingest.core import ingest_logs, summary_rows
 
+    from sslbench.dataset.schema import check_resolution
+
+    check_resolution(resolution, "--resolution")
     if ros2 and not topics:
         raise UserError("--ros2 needs --topics color=...,depth=...,info=...,grasp=...")
     if topics and not ros2:

@@ -24,6 +24,8 @@ def register(app: typer.Typer) -> None:
         from sslbench.report.render import to_rich  # noqa: PLC0415
 
         formats = parse_formats(fmt)
+        if recipe is not None:
+            _check_recipe(recipe)
         rep = build_report(runs_dir, recipe, figures)
         written = save_report(rep, out, formats, figures)
         console = Console()
@@ -41,3 +43,18 @@ def register(app: typer.Typer) -> None:
         for k, v in provenance_lines(rep.provenance):
             console.print(Text.assemble((f"{k}: ", "dim"), v))
         console.print(f"Wrote {len(written)} files to {out}")
+
+
+def _check_recipe(path: Path) -> None:
+    """Validate ``--recipe`` as ``ablate`` / ``online`` would: a typo'd key is the same one-line error."""
+    from sslbench.config import read_yaml_mapping  # noqa: PLC0415
+
+    data = read_yaml_mapping(path, "recipe", "a mapping of recipe keys")
+    if "online" in data or "pretrain" in data:
+        from sslbench.online.recipe import load_online_recipe  # noqa: PLC0415
+
+        load_online_recipe(path)
+    else:
+        from sslbench.runner.recipe import load_recipe  # noqa: PLC0415
+
+        load_recipe(path)

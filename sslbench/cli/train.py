@@ -22,6 +22,8 @@ def _load_yaml(path: Path | None) -> dict:
 
     try:
         data = yaml.safe_load(Path(path).read_text())
+    except UnicodeDecodeError:
+        raise UserError(f"--config {path} is not a text file (not UTF-8)") from None
     except OSError as exc:
         raise UserError(f"cannot read --config {path}: {exc.strerror}") from None
     except yaml.YAMLError as exc:
@@ -108,6 +110,12 @@ def train(
     if "data" not in data_dict:
         raise UserError("no dataset: give DATA or 'data:' in --config")
     cfg = validate(TrainConfig, data_dict, "train config")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file; give a run directory")
+    if cfg.init is not None:  # a bad checkpoint is refused before the run directory is touched
+        from sslbench.model.checkpoint import build_model, read_checkpoint
+
+        build_model(read_checkpoint(cfg.init))
     if overridden:
         console.print(f"[yellow]note[/yellow]: flags override --config: {'; '.join(overridden)}")
     result = run_train(cfg, out, progress=not quiet)
@@ -165,6 +173,12 @@ def pretrain(
                        "split": split, "threads": threads, "optim.lr": lr}.items():
         if value is not None:
             _set(d, key, value, overridden)
+    from sslbench.errors import UserError
+
+    if out.is_dir():
+        raise UserError(f"--out {out}: is a directory; give the checkpoint file to write")
+    if lr is not None and not lr > 0:
+        raise UserError(f"--lr {lr}: the learning rate must be positive")
     cfg = validate(PretrainConfig, d, "pretrain config")
     summary = run_pretrain(cfg, progress=not quiet)
     table = Table(title=f"sslbench pretrain: {out}")

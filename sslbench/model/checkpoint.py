@@ -48,8 +48,10 @@ def read_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
         raise UserError(f"checkpoint not found: {path}")
     try:
         ckpt = torch.load(path, map_location=device, weights_only=True)
-    except Exception as exc:  # corrupt, truncated, or not a torch file
-        raise UserError(f"cannot read checkpoint {path}: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}")
+    except Exception as exc:  # corrupt, truncated, empty, or not a torch file
+        text = (str(exc).splitlines() or [""])[0][:200]
+        raise UserError(f"cannot read checkpoint {path}: {type(exc).__name__}" + (f": {text}" if text else "")
+                        + ("" if path.stat().st_size else " (the file is empty)")) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise UserError(f"{path} is not an sslbench ConvSAC checkpoint")
     if ckpt.get("format_version") != FORMAT_VERSION:
@@ -62,10 +64,16 @@ def build_model(ckpt: dict, which: str = "ema", device: str | torch.device = "cp
     """The network stored in ``ckpt`` (``which`` = "ema" falls back to "model" when there is no EMA)."""
     from sslbench.config import validate
 
+    if not isinstance(ckpt.get("network"), dict) or not isinstance(ckpt.get("model"), dict):
+        raise UserError("checkpoint lacks its 'network' settings or 'model' weights")
     cfg = validate(NetworkConfig, ckpt["network"], "checkpoint network")
     net = ConvSAC(cfg).to(device)
     key = which if which in ckpt else "model"
-    net.load_state_dict(ckpt[key])
+    try:
+        net.load_state_dict(ckpt[key])
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        first = (str(exc).splitlines() or [""])[0][:160]
+        raise UserError(f"checkpoint {key!r} weights do not fit its network settings ({first})") from None
     return net
 
 

@@ -53,6 +53,13 @@ def prepare_dataset(recipe: Recipe, train_size: int, progress: bool = True) -> s
     """Collect the dataset when it is missing (resumable), split it, and return its fingerprint."""
     spec = recipe.dataset
     path = Path(spec.path)
+    if spec.collect is not None and not path.exists():  # bad settings are refused before the lock file is made
+        import importlib
+
+        from sslbench.config import validate
+
+        sim = importlib.import_module("sslbench.sim.collect")
+        validate(sim.CollectConfig, {"out": str(path), **spec.collect}, where="recipe dataset.collect")
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.parent / f".{path.name}.lock", "w") as lock:  # two ablate processes: one prepares
         fcntl.flock(lock, fcntl.LOCK_EX)
