@@ -437,3 +437,20 @@ def test_every_command_refuses_bad_input_in_one_line_and_writes_nothing(table_fi
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, (command, err)
     assert expected in lines[0], (command, lines[0])
     assert _listing(root) == before, (command, _listing(root) ^ before)
+
+
+@pytest.mark.parametrize("damage,expected", [
+    (lambda p: (p / "attempts" / "color" / "zarr.json").write_text("{not json"), "attempts/color is unreadable"),
+    (lambda p: (p / "attempts" / "height" / "zarr.json").write_text(
+        (p / "attempts" / "height" / "zarr.json").read_text().replace("numcodecs.fixedscaleoffset", "acme.codec")),
+     "attempts/height is unreadable"),
+    (lambda p: (p / "zarr.json").write_text((p / "zarr.json").read_text().replace('"schema_version": 2',
+                                                                                  '"schema_version": 9')),
+     "schema version 9 is newer"),
+])
+def test_a_layout_the_store_cannot_read_is_one_line(tmp_path, cli, damage, expected):
+    path = make_synthetic_dataset(tmp_path / "ds", episodes=1, attempts_per_episode=2, resolution=8, seed=0)
+    damage(path)
+    for command in ("info", "validate"):
+        code, _, err = cli("dataset", command, str(path))
+        assert code == 2 and expected in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
