@@ -194,6 +194,24 @@ def test_the_fingerprint_ignores_wall_clocks_and_paths_and_shows_in_info(tmp_pat
     assert DatasetStore.open(tmp_path / "d.zarr").fingerprint() != a.fingerprint()
 
 
+def test_two_identical_collections_have_one_fingerprint(tmp_path):
+    """The issue's case: two `collect --seed 0` runs into different folders (their extras hold wall
+    clocks, their episodes absolute log paths) give the same fingerprint, so run ids stay the same."""
+    from sslbench.sim.collect import CollectConfig, collect
+
+    prints, clocks, logs = [], [], []
+    for name in ("a", "elsewhere/b"):
+        cfg = CollectConfig(out=tmp_path / name / "d.zarr", attempts=6, scene_set="offline", objects="3",
+                            resolution=16, camera_width=80, camera_height=60, seed=0, workers=1)
+        collect(cfg, progress=False)
+        store = DatasetStore.open(cfg.out)
+        clocks.append(store.attempt(0).extras["time_ns"])
+        logs.append(store.episode_record(0)["source_log"])
+        prints.append(store.fingerprint())
+    assert clocks[0] != clocks[1] and logs[0] != logs[1]  # what made the old fingerprint differ
+    assert prints[0] == prints[1]
+
+
 # ------------------------------------------------------------------------------- 4. corrupt values
 
 @pytest.mark.parametrize("array,row,value,expected", [
