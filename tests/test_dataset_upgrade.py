@@ -97,3 +97,17 @@ def test_the_sample_dataset_is_current():
     store = DatasetStore.open(sample)
     assert store.meta.schema_version == 2 and store.num_attempts == 60
     validate_store(store)
+
+
+def test_an_hdf5_export_of_version_1_imports_as_the_upgraded_store(tmp_path):
+    """v1 exports held the uint16 height steps; import decodes them into the same store the upgrade makes."""
+    from sslbench.dataset.hdf5 import import_hdf5
+
+    data = tmp_path / "old.zarr"
+    shutil.copytree(V1, data)
+    upgrade_store(data)
+    back = import_hdf5(V1.parent / "v1_export.h5", tmp_path / "imported.zarr")
+    a, b = DatasetStore.open(data), DatasetStore.open(back)
+    assert b.meta.schema_version == 2 and a.fingerprint() == b.fingerprint()
+    np.testing.assert_array_equal(a.read_rows("height", np.arange(9)), b.read_rows("height", np.arange(9)))
+    assert b.get_attr("ingest") == {"logs": ["a.mcap"]}
