@@ -137,7 +137,7 @@ def fixed_scale_offset_class():
     except ImportError:
         pass
     raise UserError(f"zarr {_version('zarr')} with numcodecs {_version('numcodecs')} cannot read the dataset's "
-                    "quantized height and normals (numcodecs >= 0.16.4 needs zarr >= 3.1.3): "
+                    "quantized height (numcodecs >= 0.16.4 needs zarr >= 3.1.3): "
                     "pip install 'zarr>=3.1.3' or 'numcodecs<0.16.4'")
 
 
