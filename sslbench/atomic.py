@@ -12,7 +12,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-#: Suffix of the temporary files of an atomic write (a crash can leave one behind; see :func:`clean_leftovers`).
+#: Suffix of the temporary files of an atomic write (a crash can leave one behind; see :func:`remove_dead_leftovers`).
 TMP_SUFFIX = ".tmp"
 
 
