@@ -735,7 +735,9 @@ class _ArrayCache:
             try:
                 with zarrio.quiet(), zarrio.write_empty_chunks():
                     arr = self.group[name]
-            except KeyError:
+            except KeyError as exc:
+                if (self.path / self.name / name / "zarr.json").exists():  # zarr 3.0: an unknown codec is a KeyError
+                    raise _unreadable(where, exc) from None
                 raise UserError(f"{where} is missing") from None
             except Exception as exc:  # noqa: BLE001 - unreadable metadata is the user's file
                 raise _unreadable(where, exc) from None
