@@ -217,4 +217,5 @@ def make_synthetic_dataset(path: str | os.PathLike, episodes: int, attempts_per_
     with progress_bar(enabled=progress) as bar:
         for e in bar.track(range(episodes), description="synthetic episodes"):
             store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
+    store.close()
     return Path(path)
