@@ -11,8 +11,8 @@ Two helpers, for every command::
     out.print(table)
     out.print(f"dropped {name}: {reason}")                # one line, however long, when piped
 
-``progress`` draws on stderr, so ``sslbench ... > result.txt`` or ``| grep`` gets only results; on a
-terminal it is a live bar, elsewhere (a log file, CI) rich prints it once when it stops. ``results``
+``progress`` draws on stderr, so ``sslbench ... > result.txt`` or ``| grep`` gets only results; it draws
+only when stderr is a terminal (a log file or CI gets no bar, so an error stays the one line on stderr). ``results``
 is rich's own Console on a terminal; when stdout is not a terminal it neither wraps nor cuts lines
 (rich would wrap at 80 columns) and tables take their natural width. Neither keeps any state.
 """
@@ -58,4 +58,7 @@ def progress(*columns: "str | ProgressColumn", enabled: bool = True, transient: 
 
     cols = columns or ("{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     cols = [TextColumn(c) if isinstance(c, str) else c for c in cols]
-    return Progress(*cols, console=results(stderr=True), disable=not enabled, transient=transient)
+    # only a terminal gets a bar: a log file or a pipe would get a frozen copy of it (and an error line
+    # after it would no longer be the one line on stderr)
+    return Progress(*cols, console=results(stderr=True), disable=not enabled or not _is_tty(sys.stderr),
+                    transient=transient)

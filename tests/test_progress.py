@@ -9,14 +9,22 @@ from sslbench.progress import progress, results
 ENTRY = "from sslbench.cli import main; main()"
 
 
-def test_results_do_not_wrap_and_progress_draws_on_stderr(capsys):
+def test_results_do_not_wrap_and_progress_draws_on_stderr(capsys, monkeypatch):
+    import sslbench.progress as prog
+
     long = "word " * 60
     results().print(f"[yellow]dropped[/yellow] {long}")
-    with progress("{task.description}") as bar:
+    with progress("{task.description}") as bar:  # stderr is not a terminal here: no bar
         bar.advance(bar.add_task("counting", total=2), 2)
     out = capsys.readouterr()
     assert out.out == f"dropped {long}\n"  # one line, no markup codes
+    assert "counting" not in out.err and "counting" not in out.out
+    monkeypatch.setattr(prog, "_is_tty", lambda stream: stream is sys.stderr)  # a terminal on stderr only
+    with progress("{task.description}") as bar:
+        bar.advance(bar.add_task("counting", total=2), 2)
+    out = capsys.readouterr()
     assert "counting" in out.err and "counting" not in out.out
+    monkeypatch.undo()
     with progress(enabled=False) as bar:
         task = bar.add_task("silent", total=3)
         bar.advance(task, 3)
@@ -25,7 +33,8 @@ def test_results_do_not_wrap_and_progress_draws_on_stderr(capsys):
 
 
 def test_ingest_piped_keeps_stdout_for_results(tmp_path):
-    """``sslbench ingest ... | cat``: the bar on stderr, the table and the dropped lines unwrapped on stdout."""
+    """``sslbench ingest ... | cat``: no bar (stderr is not a terminal either), the table and the dropped
+    lines unwrapped on stdout."""
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_ingest import make_log
 
@@ -35,8 +44,7 @@ def test_ingest_piped_keeps_stdout_for_results(tmp_path):
     run = subprocess.run([sys.executable, "-c", ENTRY, "ingest", str(log), "--out", str(tmp_path / "d"),
                           "--resolution", "32"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 1, run.stderr
-    assert "ingest a-log" in run.stderr and "attempts" in run.stderr  # the progress bar
-    assert "ingest a-log" not in run.stdout
+    assert "ingest a-log" not in run.stderr and "ingest a-log" not in run.stdout  # no frozen bar in a pipe
     dropped = [line for line in run.stdout.splitlines() if line.startswith("dropped")]
     assert dropped and all(len(line) > 80 and "truncated" in line for line in dropped)
     assert "\x1b[" not in run.stdout  # no terminal codes in a pipe

@@ -50,7 +50,8 @@ def assign(store: DatasetStore, train: int, eval: int, seed: int, by: str,
         raise UserError(f"split sizes must be train >= 1, eval >= 0 and val >= 0, got train={train}, eval={eval}, "
                         f"val={val}")
     if train + eval + val > n:
-        raise UserError(f"{store.path}: too small for --train {train} --val {val} --eval {eval}: it has {n} attempts "
+        sizes = f"--train {train} --eval {eval}" + (f" --val {val}" if val else "")
+        raise UserError(f"{store.path}: too small for {sizes}: it has {n} attempts "
                         f"in {store.num_episodes} episodes (needs {train + val + eval})")
     if by == "attempt":
         perm = np.random.default_rng(seed).permutation(n).astype(np.int64)

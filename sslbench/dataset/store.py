@@ -363,7 +363,14 @@ class DatasetStore:
 
         color = np.stack([a.color for a in ep.attempts])
         height = np.stack([np.asarray(a.height, np.float32) for a in ep.attempts])
-        normals = np.stack([np.asarray(a.normals, np.float32) for a in ep.attempts])
+        # normals already in the stored int8 form (an upgrade copying an older store) are kept verbatim:
+        # decoding renormalizes, so decode -> encode could move a value by one step
+        stored_normals = None
+        if st.normals == "int8" and all(np.asarray(a.normals).dtype == np.int8 for a in ep.attempts):
+            stored_normals = np.stack([np.asarray(a.normals) for a in ep.attempts])
+            normals = decode_normals(stored_normals, st)
+        else:
+            normals = np.stack([np.asarray(a.normals, np.float32) for a in ep.attempts])
         pixel = np.array([[int(a.pixel[0]), int(a.pixel[1])] for a in ep.attempts], dtype=np.int64)
         euler = np.stack([np.asarray(a.euler, np.float32) for a in ep.attempts])
         reward = np.array([a.reward for a in ep.attempts])
@@ -384,7 +391,7 @@ class DatasetStore:
         columns = {
             "color": color.transpose(0, 3, 1, 2),
             "height": height,
-            "normals": encode_normals(normals, st).transpose(0, 3, 1, 2),
+            "normals": (encode_normals(normals, st) if stored_normals is None else stored_normals).transpose(0, 3, 1, 2),
             "pixel": pixel.astype(np.int32),
             "euler": euler,
             "reward": reward.astype(np.uint8),

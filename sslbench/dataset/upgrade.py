@@ -93,7 +93,9 @@ class LegacyV1:
             lo, hi = int(first[k]), int(first[k]) + int(count[k])
             color = self._rows("attempts/color", lo, hi).transpose(0, 2, 3, 1)
             height = decode_height(self._rows("attempts/height", lo, hi), st)
-            normals = decode_normals(self._rows("attempts/normals", lo, hi).transpose(0, 2, 3, 1), st)
+            normals = self._rows("attempts/normals", lo, hi).transpose(0, 2, 3, 1)
+            if st.normals != "int8":
+                normals = decode_normals(normals, st)  # int8 normals are copied as stored (store.append_episode)
             pixel = self._rows("attempts/pixel", lo, hi)
             euler = self._rows("attempts/euler", lo, hi)
             reward = self._rows("attempts/reward", lo, hi)

@@ -67,8 +67,9 @@ OFFLINE_OBJECTS: tuple[ObjectSpec, ...] = (
     ObjectSpec("blob_a", "urdf", urdf="random_urdfs/000/000.urdf", scale=0.8, mass=0.10, friction=0.8),
     ObjectSpec("blob_b", "urdf", urdf="random_urdfs/004/004.urdf", scale=0.8, mass=0.10, friction=0.8,
                color=(0.85, 0.80, 0.20, 1)),
-    ObjectSpec("blob_c", "urdf", urdf="random_urdfs/008/008.urdf", scale=0.8, mass=0.10, friction=0.8,
-               color=(0.55, 0.25, 0.80, 1)),
+    # a large heavy box: only grasps near its centre of mass hold (the peel torque), as on the online set's
+    # cereal box and book; replaced a third random blob that almost never sealed (3% of 273 attempts)
+    ObjectSpec("heavy_box", "box", (0.070, 0.050, 0.020), mass=0.40, friction=0.8, color=(0.55, 0.25, 0.80, 1)),
 )
 
 OBJECT_SETS = {"online": ONLINE_OBJECTS, "offline": OFFLINE_OBJECTS}

@@ -31,6 +31,8 @@ class OptimConfig(StrictModel):
     """Paper, Technical Details: Adam (0.9, 0.999), weight decay 1e-4, lr 1e-4, batch 4, EMA 0.99."""
 
     lr: float = 1e-4
+    actor_lr: float | None = Field(None, ge=0, description="the actor head's learning rate; None: lr (the paper "
+                                   "uses one rate for both; 0 keeps the actor of --init)")
     betas: tuple[float, float] = (0.9, 0.999)
     weight_decay: float = 1e-4
     batch_size: int = 4

@@ -77,7 +77,7 @@ class Learner:
         o = cfg.optim
         adam = dict(lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
         critic_opt = torch.optim.Adam(net.critic_parameters(), **adam)
-        actor_opt = torch.optim.Adam(net.actor_parameters(), **adam)
+        actor_opt = torch.optim.Adam(net.actor_parameters(), **{**adam, "lr": o.lr if o.actor_lr is None else o.actor_lr})
         auto = o.alpha == "auto"
         init_alpha = o.alpha_init if auto else float(o.alpha)
         log_alpha = torch.tensor(init_alpha, device=device).log().requires_grad_(auto)
