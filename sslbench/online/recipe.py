@@ -33,15 +33,10 @@ from sslbench.config import StrictModel, read_yaml_mapping, validate
 from sslbench.errors import UserError
 from sslbench.online.config import OnlineConfig
 from sslbench.runner.recipe import Grid
+from sslbench.runner.warmstart import PretrainSpec, check_spec, file_sha256, prepare_checkpoint as _prepare
 
 TRAIN_FN = "sslbench.online.recipe:run_task"
 CONFIG_MODEL = "sslbench.online.config:OnlineConfig"
-
-
-class PretrainSpec(StrictModel):
-    checkpoint: str = Field(..., description="the warm-start checkpoint; made when missing")
-    collect: dict[str, Any] | None = Field(None, description="sslbench.sim.CollectConfig of the offline data (with out)")
-    train: dict[str, Any] = Field(default_factory=dict, description="sslbench.train.pretrain.PretrainConfig without data/out")
 
 
 class OnlineRecipe(StrictModel):
@@ -68,11 +63,7 @@ def load_online_recipe(path: str | Path) -> OnlineRecipe:
     recipe = validate(OnlineRecipe, data, where=where)
     if "init" in recipe.online:
         raise UserError(f"{where}: online.init is set from pretrain.checkpoint; remove it")
-    for key in ("data", "out"):
-        if key in recipe.pretrain.train:
-            raise UserError(f"{where}: pretrain.train.{key} is set from pretrain.collect.out / checkpoint; remove it")
-    if recipe.pretrain.collect is not None and "out" not in recipe.pretrain.collect:
-        raise UserError(f"{where}: pretrain.collect needs out (the offline dataset's path)")
+    check_spec(recipe.pretrain, where)
     base_config(recipe, where=where)
     from sslbench.runner.recipe import expand
 
@@ -90,7 +81,9 @@ def recipe_hash(recipe: OnlineRecipe) -> str:
 
 
 def checkpoint_path(recipe: OnlineRecipe) -> Path:
-    return Path(recipe.pretrain.checkpoint).expanduser().absolute()
+    from sslbench.runner.warmstart import checkpoint_path as path_of
+
+    return path_of(recipe.pretrain)
 
 
 def base_config(recipe: OnlineRecipe, where: str = "recipe", device: str | None = None) -> OnlineConfig:
@@ -110,50 +103,9 @@ def apply_online_point(base: OnlineConfig, values: dict[str, Any]) -> OnlineConf
     return validate(OnlineConfig, data, where="grid point")
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
-# ---------------------------------------------------------------- warm start
-
-def pretrain_configs(recipe: OnlineRecipe):
-    """(CollectConfig or None, PretrainConfig) of the recipe's warm start."""
-    from sslbench.sim.collect import CollectConfig
-    from sslbench.train.pretrain import PretrainConfig
-
-    spec = recipe.pretrain
-    ccfg = validate(CollectConfig, spec.collect, where="recipe pretrain.collect") if spec.collect else None
-    data = str(ccfg.out) if ccfg else None
-    if data is None:
-        raise UserError(f"warm-start checkpoint {spec.checkpoint} is missing and the recipe has no pretrain.collect")
-    pcfg = validate(PretrainConfig, {**spec.train, "data": data, "out": str(checkpoint_path(recipe))},
-                    where="recipe pretrain.train")
-    return ccfg, pcfg
-
-
 def prepare_checkpoint(recipe: OnlineRecipe, progress: bool = True, log=print) -> str:
-    """Make the warm-start checkpoint when missing (collect, resumable; then pretrain); return its hash."""
-    from sslbench.runner.store import RunLock
-
-    ckpt = checkpoint_path(recipe)
-    if not ckpt.exists():
-        ccfg, pcfg = pretrain_configs(recipe)
-        with RunLock(ckpt.parent) as lock:
-            if not lock.acquire():
-                raise UserError(f"another process is making the warm-start checkpoint {ckpt}; wait for it and rerun")
-            if not ckpt.exists():
-                from sslbench.sim.collect import collect
-                from sslbench.train.pretrain import pretrain
-
-                log(f"warm start: collecting {ccfg.attempts} offline attempts into {ccfg.out}")
-                collect(ccfg, progress=progress)
-                log(f"warm start: pretraining {pcfg.epochs} epochs -> {ckpt}")
-                pretrain(pcfg, progress=progress)
-    return file_sha256(ckpt)
+    """Make the warm-start checkpoint when missing (:func:`sslbench.runner.warmstart.prepare_checkpoint`)."""
+    return _prepare(recipe.pretrain, progress=progress, log=log)
 
 
 # ---------------------------------------------------------------- plan

@@ -22,7 +22,8 @@ from sslbench.runner.recipe import (
     Recipe,
     apply_point,
     axes_of,
-    base_config,
+    block_config,
+    block_train,
     expand,
     recipe_hash,
     run_words,
@@ -49,8 +50,19 @@ def dataset_ready(recipe: Recipe) -> bool:
     return DatasetStore.open(path).get_attr(SPLIT_ATTR) is not None
 
 
-def prepare_dataset(recipe: Recipe, train_size: int, progress: bool = True) -> str:
-    """Collect the dataset when it is missing (resumable), split it, and return its fingerprint."""
+def prepare_dataset(recipe: Recipe, train_size: int, progress: bool = True, log=print) -> str:
+    """Make the recipe's warm start when it has one and it is missing, collect the dataset when it is missing
+    (resumable), split it, and return the fingerprint the runs are identified by: the dataset's, with the warm
+    start's checkpoint hash after a ``+`` when the recipe has one."""
+    warm = ""
+    if recipe.pretrain is not None:
+        from sslbench.runner.warmstart import prepare_checkpoint
+
+        warm = "+" + prepare_checkpoint(recipe.pretrain, progress=progress, log=log)
+    return _prepare_data(recipe, train_size, progress) + warm
+
+
+def _prepare_data(recipe: Recipe, train_size: int, progress: bool) -> str:
     spec = recipe.dataset
     path = Path(spec.path)
     if spec.collect is not None and not path.exists():  # bad settings are refused before the lock file is made
@@ -112,11 +124,11 @@ def plan_grid(recipe: Recipe, recipe_path: str | Path, runs_dir: str | Path, fin
               only: str | None = None, device: str | None = None) -> Plan:
     """Every run of the grid (``--only`` applied), seed-major so a partial grid covers every cell."""
     keep = parse_only(only)
-    base = base_config(recipe, where=f"recipe {recipe_path}")
+    bases = {b: block_config(recipe, b, where=f"recipe {recipe_path}") for b in {p.block for p in expand(recipe)}}
     if device:
-        base = base.model_copy(update={"device": device})
+        bases = {b: c.model_copy(update={"device": device}) for b, c in bases.items()}
     points = expand(recipe)
-    configs = [apply_point(base, p.values) for p in points]
+    configs = [apply_point(bases[p.block], p.values) for p in points]
     train_size = split_train_size(recipe, configs)
     too_big = [c.train_size for c in configs if c.train_size and c.train_size > train_size]
     if too_big:
@@ -134,7 +146,8 @@ def plan_grid(recipe: Recipe, recipe_path: str | Path, runs_dir: str | Path, fin
         if rid in seen:
             continue
         seen.add(rid)
-        name = f"{run_words(point.values)}-{rid}"
+        prefix = f"{point.block}-" if block_train(recipe, point.block) else ""
+        name = f"{prefix}{run_words(point.values)}-{rid}"
         runs.append(PlannedRun(run_id=rid, name=name, block=point.block, axes=axes,
                                config=cfg.model_dump(mode="json"), run_dir=str(Path(runs_dir) / name), meta=meta))
     seeds = sorted({r.axes["seed"] for r in runs})

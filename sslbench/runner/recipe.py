@@ -35,6 +35,7 @@ from pydantic import Field, ValidationError, field_validator
 
 from sslbench.config import StrictModel, _fields_at, read_yaml_mapping, validate
 from sslbench.errors import UserError
+from sslbench.runner.warmstart import PretrainSpec
 from sslbench.train.config import TrainConfig
 
 #: The grid axes in the order they appear in run names and plans.
@@ -76,10 +77,13 @@ class Axes(StrictModel):
 
 
 class Block(StrictModel):
-    """A named product of axes (on top of the grid's shared axes)."""
+    """A named product of axes (on top of the grid's shared axes), optionally with training settings of its
+    own (``train``: a partial TrainConfig merged over the recipe's ``train``, e.g. another learning rate or
+    ``init``); a block with its own settings names its runs ``<block>-...``."""
 
     name: str
     axes: Axes = Field(default_factory=Axes)
+    train: dict[str, Any] = Field(default_factory=dict, description="partial TrainConfig over the recipe's train")
     exclude: list[Axes] = Field(default_factory=list, description="points of this block to drop")
 
 
@@ -103,6 +107,8 @@ class DatasetSpec(StrictModel):
 
 class Recipe(StrictModel):
     description: str = ""
+    pretrain: PretrainSpec | None = Field(None, description="a warm start made when missing (sslbench.runner.warmstart): "
+                                          "dataset.collect.policy model:CHECKPOINT and train.init CHECKPOINT use it")
     dataset: DatasetSpec
     train: dict[str, Any] = Field(default_factory=dict, description="partial TrainConfig: defaults of every run")
     grid: Grid = Field(default_factory=Grid)
@@ -123,6 +129,14 @@ def load_recipe(path: str | Path) -> Recipe:
     if "data" in recipe.train:
         raise UserError(f"recipe {path}: train.data is set from dataset.path; remove it")
     base_config(recipe, where=f"recipe {path}")  # unknown train keys fail now, not mid-grid
+    for b in recipe.grid.blocks:
+        if "data" in b.train:
+            raise UserError(f"recipe {path}: grid block {b.name!r}: train.data is set from dataset.path; remove it")
+        block_config(recipe, b.name, where=f"recipe {path} grid block {b.name!r}")
+    if recipe.pretrain is not None:
+        from sslbench.runner.warmstart import check_spec
+
+        check_spec(recipe.pretrain, f"recipe {path}")
     return recipe
 
 
@@ -152,6 +166,26 @@ def base_config(recipe: Recipe, where: str = "recipe") -> TrainConfig:
     return validate(TrainConfig, data, where=f"{where} train")
 
 
+def deep_merge(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys set, nested mappings merged key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def block_train(recipe: Recipe, block: str) -> dict:
+    """The training settings a block adds over the recipe's (empty for most blocks)."""
+    return next((b.train for b in recipe.grid.blocks if b.name == block), {})
+
+
+def block_config(recipe: Recipe, block: str, where: str = "recipe") -> TrainConfig:
+    """The defaults of a block's runs: the recipe's train with the block's own settings merged over it."""
+    data = deep_merge(dict(recipe.train), block_train(recipe, block))
+    data["data"] = str(Path(recipe.dataset.path).expanduser().absolute())
+    return validate(TrainConfig, data, where=f"{where} train")
+
+
 def _matches(values: dict[str, Any], rule: Axes) -> bool:
     return all(values.get(k, _MISSING) in allowed for k, allowed in rule.given().items())
 
@@ -163,17 +197,17 @@ def expand(recipe: Recipe) -> list[Point]:
     """The grid's points, without duplicates, in recipe order."""
     grid = recipe.grid
     blocks = list(grid.blocks) or [Block(name="grid")]
-    products = [(b.name, {**grid.axes.given(), **b.axes.given()}, b.exclude) for b in blocks]
-    products += [("include", {**grid.axes.given(), **inc.given()}, []) for inc in grid.include]
+    products = [(b.name, {**grid.axes.given(), **b.axes.given()}, b.exclude, b.train) for b in blocks]
+    products += [("include", {**grid.axes.given(), **inc.given()}, [], {}) for inc in grid.include]
     points: list[Point] = []
     seen: set[str] = set()
-    for name, axes, block_exclude in products:
+    for name, axes, block_exclude, train in products:
         keys = [k for k in AXES if k in axes]
         for combo in itertools.product(*(axes[k] for k in keys)):
             values = dict(zip(keys, combo))
             if any(_matches(values, rule) for rule in [*block_exclude, *grid.exclude]):
                 continue
-            key = json.dumps(values, sort_keys=True)
+            key = json.dumps([values, train] if train else values, sort_keys=True)
             if key not in seen:
                 seen.add(key)
                 points.append(Point(block=name, values=values))

@@ -88,9 +88,11 @@ def execute_run(task: dict) -> dict:
         }
         write_json(run_dir / "run.json", meta)
         train = _load(task.get("train_fn") or DEFAULT_TRAIN)
+        # the grid's runs play the same evaluation bins: their baselines are computed once, in RUNS_DIR/.cache
+        extra = {"cache_dir": run_dir.parent / ".cache"} if (task.get("train_fn") or DEFAULT_TRAIN) == DEFAULT_TRAIN else {}
         t0 = time.perf_counter()
         try:
-            result = train(cfg, run_dir, progress=False) or {}
+            result = train(cfg, run_dir, progress=False, **extra) or {}
         except Exception as exc:  # a failing run is recorded and the grid goes on
             write_text(run_dir / "error.txt", traceback.format_exc())
             result = {**(read_json(run_dir / "result.json") or {}), "status": "failed",

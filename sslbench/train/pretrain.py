@@ -22,6 +22,11 @@ The choices (:class:`DenseLossConfig`; docs/learning.md measures each one):
   the Euler bounds; ``all`` also over the floor (most of the image), which swamps the objects.
 - ``actor_trains_encoder`` lets the actor loss reach the shared encoder (the sparse losses keep the actor on
   the detached embedding, as the paper's actor reads the critic's pixel embedding).
+- ``soften_px`` grades the 0/1 ground truth by the distance to the nearest ungraspable pixel
+  (:func:`soften`): a grasp whose executed point lands a pixel off still holds in the middle of a
+  graspable region, not at its boundary. Trained on 0/1 maps the critic is ~1 all over a graspable region
+  and its argmax falls anywhere in it, the boundary included (towards an edge, or beyond the peel-torque
+  limit of a heavy object).
 
 No augmentation. The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
 ``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
@@ -53,6 +58,8 @@ class DenseLossConfig(StrictModel):
     actor_loss: Literal["nll", "mse"] = "nll"
     actor_pixels: Literal["upright_objects", "all"] = "upright_objects"
     actor_trains_encoder: bool = False
+    soften_px: float = Field(2.0, ge=0, description="graded targets: Q_gt times min(1, d / soften_px), d the "
+                             "distance in pixels to the nearest ungraspable pixel (0: the 0/1 maps as stored)")
 
 
 class PretrainConfig(StrictModel):
@@ -119,6 +126,22 @@ def tilted(gt_action: torch.Tensor, max_deg: float, generator: torch.Generator) 
     return gt_action + offset
 
 
+def soften(gt_q: torch.Tensor, radius_px: float) -> torch.Tensor:
+    """``gt_q`` (N, H, W) times ``min(1, d / radius_px)``, with ``d`` the Euclidean distance in pixels from each
+    graspable pixel (``gt_q > 0.5``) to the nearest ungraspable pixel or the image border (OpenCV's exact
+    distance transform): 1/radius on the boundary of a graspable region, 1 from ``radius_px`` inwards."""
+    import cv2
+    import numpy as np
+
+    if radius_px <= 0:
+        return gt_q
+    out = []
+    for m in (gt_q > 0.5).cpu().numpy().astype(np.uint8):
+        d = cv2.distanceTransform(np.pad(m, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        out.append(np.minimum(d / radius_px, 1.0) * m)
+    return gt_q.clamp(0.0, 1.0) * torch.from_numpy(np.stack(out).astype(np.float32)).to(gt_q.device)
+
+
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of ``x`` (B, H, W) over ``mask`` (B, H, W) (0 when the mask is empty)."""
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
@@ -172,8 +195,9 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     low = torch.tensor(cfg.network.euler_low).view(1, 3, 1, 1)
     high = torch.tensor(cfg.network.euler_high).view(1, 3, 1, 1)
     gt_action = torch.maximum(torch.minimum(torch.nan_to_num(gt_action), high), low)
-    states, gt_q, gt_action = states.to(device), torch.nan_to_num(gt_q).to(device), gt_action.to(device)
     loss = cfg.loss
+    gt_q = soften(torch.nan_to_num(gt_q), loss.soften_px)
+    states, gt_q, gt_action = states.to(device), gt_q.to(device), gt_action.to(device)
     # the actor loss counts where the true action is inside the bounds (before clipping), on objects
     mask = actor_mask(states, raw_action.to(device), net, loss.actor_pixels)
     gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, 0, 1))
