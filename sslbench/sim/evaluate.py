@@ -6,7 +6,7 @@ last one capped so that exactly ``attempts`` attempts are made) and counts succe
 The scenes depend on ``(seed, episode)`` only, so every policy starts from the same bins; what a bin looks
 like after its first attempt depends on what the policy removed.
 
-The model picks its grasp by :class:`GreedyPicker`: the allowed pixel of maximal quality
+The model picks its grasp by :func:`greedy_policy`: the allowed pixel of maximal quality
 with the action there, where *allowed* is the inner bin minus the failure taboo of
 :mod:`sslbench.online.policy` (no retry within ``taboo_radius_m`` of a failure of this bin since its last
 success: a failed suction attempt leaves the scene as it was, so a deterministic policy would otherwise
@@ -71,26 +71,12 @@ class SimEvalConfig(StrictModel):
         return hashlib.sha256(self.model_dump_json().encode()).hexdigest()[:16]
 
 
-class GreedyPicker:
-    """``picker(obs, rng) -> Choice``: argmax of ``quality(obs) -> (q (H,W), euler (H,W,3))`` over the
-    allowed pixels (inner bin minus the failure taboo), with the action there."""
+def greedy_policy(quality: Callable, taboo_radius_m: float):
+    """The evaluated model's rule: :class:`sslbench.sim.policies.ModelPolicy` at epsilon 0 (argmax of
+    ``quality(color, height, normals) -> (q, euler)`` over the inner bin minus the failure taboo)."""
+    from sslbench.sim.policies import ModelPolicy
 
-    def __init__(self, quality: Callable, taboo_radius_m: float):
-        from sslbench.online.config import ExplorationConfig
-        from sslbench.online.policy import OnlinePolicy
-
-        # the online agent at epsilon 0 is exactly this picker: one implementation of the taboo
-        self._policy = OnlinePolicy(quality, ExplorationConfig(rule="epsilon_greedy", epsilon=0.0,
-                                                               taboo_radius_m=taboo_radius_m))
-
-    def reset(self) -> None:
-        self._policy.reset()
-
-    def record(self, pixel, success: bool) -> None:
-        self._policy.record(pixel, success)
-
-    def __call__(self, obs, rng):
-        return self._policy(obs, rng)
+    return ModelPolicy(quality, epsilon=0.0, taboo_radius_m=taboo_radius_m)
 
 
 def _collect_config(cfg: SimEvalConfig):
@@ -168,7 +154,7 @@ def evaluate_model(policy_net, cfg: SimEvalConfig, cache_dir: str | Path | None 
     baselines' ``heuristic`` / ``random`` result dicts, ``config``."""
     bar = _bar(progress, cfg.attempts)
     with bar:
-        model = run_policy(cfg, GreedyPicker(policy_net, cfg.taboo_radius_m), progress=bar.advance_to)
+        model = run_policy(cfg, greedy_policy(policy_net, cfg.taboo_radius_m), progress=bar.advance_to)
     base = baseline_rates(cfg, cache_dir)
     return {"success_rate": model["success_rate"], "heuristic_success_rate": base["heuristic"]["success_rate"],
             "random_success_rate": base["random"]["success_rate"], "attempts": model["attempts"],

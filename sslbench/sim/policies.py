@@ -8,8 +8,9 @@ and the quality score it assigned).
 ``model:PATH`` uses ``sslbench.model.load_policy(path, device)``, which returns a callable
 ``policy(color uint8 (H,W,3), height float32 (H,W), normals float32 (H,W,3)) -> (q (H,W), euler (H,W,3))``
 (numpy; ``q`` the success probability per pixel, ``euler`` the action per pixel, conventions of
-:mod:`sslbench.geometry`). The simulator executes ``argmax q`` with ``euler`` there, and with probability
-``epsilon`` a random object pixel instead (with the model's action at that pixel). The heuristic's
+:mod:`sslbench.geometry`). The simulator executes ``argmax q`` with ``euler`` there, away from the bin's
+failures since its last success (the failure taboo), and with probability ``epsilon`` a random object
+pixel instead (with the model's action at that pixel). The heuristic's
 exploration also samples the whole bin floor (``HeuristicPolicy(explore_anywhere=...)``).
 """
 
@@ -161,22 +162,31 @@ def sample_top(q: np.ndarray, euler: np.ndarray, top_k: int, sharpness: float, r
 
 
 class ModelPolicy:
-    """``argmax q`` of a trained network (``sslbench.model.load_policy``), with epsilon exploration."""
+    """``argmax q`` of a trained network (``sslbench.model.load_policy``) over the inner bin with its action
+    there, minus the failure taboo, with epsilon exploration: the online agent's rule
+    (:class:`sslbench.online.policy.OnlinePolicy`, ``epsilon_greedy``). Without the taboo a deterministic
+    policy repeats a failed grasp (a failed suction attempt leaves the scene as it was) until the bin's
+    attempts are used up, and a dataset collected with it is mostly copies of its failures."""
 
     def __init__(self, net: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
-                 epsilon: float = 0.1):
-        self.net, self.epsilon = net, epsilon
+                 epsilon: float = 0.1, taboo_radius_m: float = 0.02):
+        from sslbench.online.config import ExplorationConfig
+        from sslbench.online.policy import OnlinePolicy
+
+        self.net = net
+        self._rule = OnlinePolicy(net, ExplorationConfig(rule="epsilon_greedy", epsilon=epsilon,
+                                                         taboo_radius_m=taboo_radius_m))
+
+    def reset(self) -> None:
+        """A new bin: forget the taboo (called by the episode loop)."""
+        self._rule.reset()
+
+    def record(self, pixel: tuple[int, int], success: bool) -> None:
+        """The outcome of the latest attempt (called by the episode loop)."""
+        self._rule.record(pixel, success)
 
     def __call__(self, obs: Observation, rng: np.random.Generator) -> Choice:
-        q, euler = self.net(obs.color, obs.height, obs.normals)
-        q = np.where(inner_mask(q.shape), np.asarray(q, dtype=np.float32), -np.inf)
-        explore = rng.random() < self.epsilon
-        if explore:
-            pixel = random_pixel(object_mask(obs.height), rng)
-        else:
-            r, c = np.unravel_index(int(np.argmax(q)), q.shape)
-            pixel = (int(r), int(c))
-        return Choice(pixel, np.asarray(euler[pixel], dtype=np.float64), float(q[pixel]), explore)
+        return self._rule(obs, rng)
 
 
 def make_policy(spec: str, epsilon: float | None = None, device: str = "cpu") -> CollectPolicy:
