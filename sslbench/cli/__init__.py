@@ -24,7 +24,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
-STAGES = ("dataset", "ingest", "collect", "train", "evaluate", "ablate", "report", "online", "bench")
+STAGES = ("dataset", "ingest", "collect", "train", "evaluate", "ablate", "report", "online", "study", "bench")
 
 
 def _version(value: bool) -> None:
