@@ -29,7 +29,11 @@ Randomness
 Every random number is drawn from the ``torch.Generator`` passed in, on the generator's device, and
 moved to the input's device: the same generator state gives the same view. Pass a generator on the
 input's device (``torch.Generator(device="cuda")``, as the training loop does) to keep the per-pixel
-draws on the GPU; with a CPU generator each draw is a blocking host-to-device copy.
+draws on the GPU; with a CPU generator each draw is a blocking host-to-device copy. The draws do not
+depend on the data, so :func:`weak` and :func:`strong` are :func:`draw_weak` / :func:`draw_strong` (every
+random number, in the same order) followed by :func:`apply_weak` / :func:`apply_strong`; the packed
+engine (``sslbench.train.packed``) draws each run's numbers from its own generator, joins them with
+:func:`cat_draws` and applies them to the batch of all runs at once.
 
 No host-device synchronization: with the generator on the input's device, :func:`weak`,
 :func:`strong`, :func:`warp_map` and :func:`map_pixels` never read device data back to the host
@@ -440,46 +444,80 @@ def _randaugment_op(rgb: torch.Tensor, op: int, magnitude: torch.Tensor, sign: t
 RANDAUGMENT_OPS = ("autocontrast", "brightness", "contrast", "equalize", "posterize", "sharpness", "solarize")
 
 
-def randaugment(rgb: torch.Tensor, generator: torch.Generator,
-                num_ops: int = RANDAUGMENT_OPS_PER_SAMPLE) -> torch.Tensor:
-    """``num_ops`` distinct random ops per sample, each at its own random magnitude, applied in
-    sequence. Batched: each op is computed for the whole batch and each sample picks its own result
-    by index (no host sync; 7 ops on B samples cost less than a per-sample Python loop)."""
-    b, device = rgb.shape[0], rgb.device
+def randaugment_draws(b: int, generator: torch.Generator, device: torch.device | str,
+                      num_ops: int = RANDAUGMENT_OPS_PER_SAMPLE) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The random numbers of :func:`randaugment` for ``b`` samples: ``(chosen (b, num_ops) long, magnitude
+    (b, num_ops), sign (b, num_ops))``, drawn in this order."""
     n = len(RANDAUGMENT_OPS)
     chosen = torch.rand((b, n), generator=generator, device=generator.device).argsort(dim=1)[:, :num_ops]
     chosen = chosen.to(device)
     magnitude = _uniform((b, num_ops), 0.0, 1.0, generator, device)
     sign = torch.where(_uniform((b, num_ops), 0.0, 1.0, generator, device) < 0.5, -1.0, 1.0)
-    samples = torch.arange(b, device=device)
+    return chosen, magnitude, sign
+
+
+def apply_randaugment(rgb: torch.Tensor, chosen: torch.Tensor, magnitude: torch.Tensor,
+                      sign: torch.Tensor) -> torch.Tensor:
+    """The ops ``chosen`` (B, num_ops) at ``magnitude`` and ``sign`` (B, num_ops), applied in sequence.
+    Batched: each op is computed for the whole batch and each sample picks its own result by index."""
+    n = len(RANDAUGMENT_OPS)
+    samples = torch.arange(rgb.shape[0], device=rgb.device)
     out = rgb
-    for slot in range(num_ops):
+    for slot in range(chosen.shape[1]):
         candidates = torch.stack([_randaugment_op(out, op, magnitude[:, slot], sign[:, slot]) for op in range(n)])
         out = candidates[chosen[:, slot], samples]  # (B, 3, H, W): each sample's own op
     return out
 
 
+def randaugment(rgb: torch.Tensor, generator: torch.Generator,
+                num_ops: int = RANDAUGMENT_OPS_PER_SAMPLE) -> torch.Tensor:
+    """``num_ops`` distinct random ops per sample, each at its own random magnitude, applied in
+    sequence. Batched: each op is computed for the whole batch and each sample picks its own result
+    by index (no host sync; 7 ops on B samples cost less than a per-sample Python loop)."""
+    return apply_randaugment(rgb, *randaugment_draws(rgb.shape[0], generator, rgb.device, num_ops))
+
+
+def jitter_factors(b: int, generator: torch.Generator, device: torch.device | str,
+                   strength: float = JITTER) -> torch.Tensor:
+    """The (3, b) brightness, contrast and saturation factors of :func:`color_jitter`, uniform in 1 +- strength."""
+    return _uniform((3, b), 1.0 - strength, 1.0 + strength, generator, device)
+
+
+def apply_jitter(rgb: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
+    """Brightness, contrast, then saturation by ``factors`` (3, B)."""
+    return saturation(contrast(brightness(rgb, factors[0]), factors[1]), factors[2])
+
+
 def color_jitter(rgb: torch.Tensor, generator: torch.Generator, strength: float = JITTER) -> torch.Tensor:
     """Mild brightness, contrast and saturation jitter (factors uniform in 1 +- strength)."""
-    b, device = rgb.shape[0], rgb.device
-    factors = _uniform((3, b), 1.0 - strength, 1.0 + strength, generator, device)
-    return saturation(contrast(brightness(rgb, factors[0]), factors[1]), factors[2])
+    return apply_jitter(rgb, jitter_factors(rgb.shape[0], generator, rgb.device, strength))
 
 
 # ----------------------------------------------------------------------------------------------
 # Noise
 
 
+def height_noise_draw(shape: tuple[int, ...], range_m: float, generator: torch.Generator,
+                      device: torch.device | str) -> torch.Tensor:
+    """Uniform noise in [-range_m / 2, range_m / 2) of ``shape``."""
+    return _uniform(tuple(shape), -range_m / 2, range_m / 2, generator, device)
+
+
 def height_noise(height: torch.Tensor, range_m: float, generator: torch.Generator) -> torch.Tensor:
     """Add uniform noise in [-range_m / 2, range_m / 2) to height maps (B, 1, H, W)."""
-    return height + _uniform(tuple(height.shape), -range_m / 2, range_m / 2, generator, height.device)
+    return height + height_noise_draw(tuple(height.shape), range_m, generator, height.device)
+
+
+def normal_keep_draw(shape: tuple[int, ...], p: float, generator: torch.Generator,
+                     device: torch.device | str) -> torch.Tensor:
+    """(B, 1, H, W) bool of ``shape``: False (zero the normal) with probability ``p``."""
+    return _uniform(tuple(shape), 0.0, 1.0, generator, device) >= p
 
 
 def normal_dropout(normals: torch.Tensor, p: float, generator: torch.Generator) -> torch.Tensor:
     """Zero the whole normal vector of each pixel with probability ``p`` (binary noise)."""
     b, _, h, w = normals.shape
-    keep = _uniform((b, 1, h, w), 0.0, 1.0, generator, normals.device) >= p
-    return normals * keep.to(normals.dtype)
+    return normals * normal_keep_draw((b, 1, h, w), p, generator, normals.device).to(normals.dtype)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -495,15 +533,85 @@ def _check(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor) ->
                          f"{tuple(pixels.shape)} and {tuple(actions.shape)}")
 
 
+@dataclass
+class WeakDraws:
+    """The random numbers of one weak view of B samples: colour-jitter ``factors`` (3, B), geometry ``tf``."""
+
+    factors: torch.Tensor
+    tf: GeoTransform
+
+
+@dataclass
+class StrongDraws:
+    """The random numbers of one strong view of B samples: RandAugment ``chosen``, ``magnitude``, ``sign``
+    (B, ops), geometry ``tf``, normal zero-out ``keep`` (B, 1, H, W) bool and ``height_noise`` (B, 1, H, W) m."""
+
+    chosen: torch.Tensor
+    magnitude: torch.Tensor
+    sign: torch.Tensor
+    tf: GeoTransform
+    keep: torch.Tensor
+    height_noise: torch.Tensor
+
+
+def draw_weak(b: int, size: tuple[int, int], generator: torch.Generator, cfg: AugmentConfig,
+              device: torch.device | str) -> WeakDraws:
+    """Every random number :func:`weak` takes from ``generator``, in the same order (jitter, geometry)."""
+    factors = jitter_factors(b, generator, device)
+    tf = sample_transform(b, cfg.weak_rotation_deg, cfg.weak_shift_px, size, generator, device)
+    return WeakDraws(factors, tf)
+
+
+def draw_strong(b: int, size: tuple[int, int], generator: torch.Generator, cfg: AugmentConfig,
+                device: torch.device | str) -> StrongDraws:
+    """Every random number :func:`strong` takes from ``generator``, in the same order (RandAugment, geometry,
+    normal zero-out, height noise)."""
+    chosen, magnitude, sign = randaugment_draws(b, generator, device)
+    tf = sample_transform(b, cfg.strong_rotation_deg, cfg.strong_shift_px, size, generator, device)
+    shape = (b, 1, int(size[0]), int(size[1]))
+    keep = normal_keep_draw(shape, cfg.normal_dropout, generator, device)
+    noise = height_noise_draw(shape, cfg.height_noise_m, generator, device)
+    return StrongDraws(chosen, magnitude, sign, tf, keep, noise)
+
+
+def cat_draws(draws: list):
+    """Draws of several batches (all :class:`WeakDraws` or all :class:`StrongDraws`) as one batch, in order:
+    a batch of the views of many runs, each drawn from its own generator."""
+    tf = GeoTransform(torch.cat([d.tf.angle for d in draws]), torch.cat([d.tf.shift for d in draws]), draws[0].tf.size)
+    if isinstance(draws[0], WeakDraws):
+        return WeakDraws(torch.cat([d.factors for d in draws], dim=1), tf)
+    fields = ("chosen", "magnitude", "sign")
+    a, m, s = (torch.cat([getattr(d, f) for d in draws]) for f in fields)
+    return StrongDraws(a, m, s, tf, torch.cat([d.keep for d in draws]), torch.cat([d.height_noise for d in draws]))
+
+
+def apply_weak(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, draws: WeakDraws) -> View:
+    """The weak view of ``states`` with the given draws: colour jitter, then geometry."""
+    _check(states, pixels, actions)
+    rgb = apply_jitter(states[:, RGB], draws.factors)
+    view, _ = apply_transform(torch.cat([rgb, states[:, 3:]], dim=1), pixels, actions, draws.tf)
+    return view
+
+
+def apply_strong(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, draws: StrongDraws) -> View:
+    """The strong view of ``states`` with the given draws: RandAugment, geometry, then noise."""
+    _check(states, pixels, actions)
+    rgb = apply_randaugment(states[:, RGB], draws.chosen, draws.magnitude, draws.sign)
+    view, _ = apply_transform(torch.cat([rgb, states[:, 3:]], dim=1), pixels, actions, draws.tf)
+    s = view.states  # a fresh tensor: modified in place
+    normals = s[:, NORMALS] * draws.keep.to(s.dtype)  # normal_dropout
+    height = s[:, HEIGHT:] + draws.height_noise  # height_noise
+    s[:, NORMALS] = normals
+    s[:, HEIGHT:] = height
+    return view
+
+
 def weak(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, generator: torch.Generator,
          cfg: AugmentConfig) -> View:
     """Weak view: mild colour jitter, rotation within +-weak_rotation_deg, shift within +-weak_shift_px."""
     _check(states, pixels, actions)
     b, _, h, w = states.shape
-    rgb = color_jitter(states[:, RGB], generator)
-    tf = sample_transform(b, cfg.weak_rotation_deg, cfg.weak_shift_px, (h, w), generator, states.device)
-    view, _ = apply_transform(torch.cat([rgb, states[:, 3:]], dim=1), pixels, actions, tf)
-    return view
+    return apply_weak(states, pixels, actions, draw_weak(b, (h, w), generator, cfg, states.device))
 
 
 def strong(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, generator: torch.Generator,
@@ -512,19 +620,13 @@ def strong(states: torch.Tensor, pixels: torch.Tensor, actions: torch.Tensor, ge
     +-strong_shift_px, uniform height noise of range height_noise_m, normal zero-out."""
     _check(states, pixels, actions)
     b, _, h, w = states.shape
-    rgb = randaugment(states[:, RGB], generator)
-    tf = sample_transform(b, cfg.strong_rotation_deg, cfg.strong_shift_px, (h, w), generator, states.device)
-    view, _ = apply_transform(torch.cat([rgb, states[:, 3:]], dim=1), pixels, actions, tf)
-    s = view.states  # a fresh tensor: modified in place
-    normals = normal_dropout(s[:, NORMALS], cfg.normal_dropout, generator)
-    height = height_noise(s[:, HEIGHT:], cfg.height_noise_m, generator)
-    s[:, NORMALS] = normals
-    s[:, HEIGHT:] = height
-    return view
+    return apply_strong(states, pixels, actions, draw_strong(b, (h, w), generator, cfg, states.device))
 
 
 __all__ = [
-    "GeoTransform", "View", "weak", "strong", "warp_map", "map_pixels", "sample_transform",
+    "GeoTransform", "View", "weak", "strong", "WeakDraws", "StrongDraws", "draw_weak", "draw_strong", "cat_draws",
+    "apply_weak", "apply_strong", "randaugment_draws", "apply_randaugment", "jitter_factors", "apply_jitter", "height_noise_draw",
+    "normal_keep_draw", "warp_map", "map_pixels", "sample_transform",
     "apply_transform", "view_matrix", "original_matrix", "to_view", "to_original", "wrap_angle", "rotate_normals", "renormalize",
     "randaugment", "color_jitter", "autocontrast", "brightness", "contrast", "equalize", "posterize",
     "sharpness", "solarize", "saturation", "grayscale", "height_noise", "normal_dropout", "RANDAUGMENT_OPS",
