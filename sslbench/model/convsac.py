@@ -163,11 +163,16 @@ class ConvSAC(nn.Module):
         """The deterministic action ``pi(s)``: the squashed mean (B, 3, H, W)."""
         return self.squash(self.actor(emb)[0])
 
-    def sample(self, emb: Tensor, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """Reparameterized sample ``a`` (B, 3, H, W) and ``log pi(a|s)`` (B, H, W), tanh-corrected."""
+    def sample(self, emb: Tensor, generator: torch.Generator | None = None,
+               noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterized sample ``a`` (B, 3, H, W) and ``log pi(a|s)`` (B, H, W), tanh-corrected.
+
+        ``noise``: the standard-normal draw (B, 3, H, W) to use instead of drawing it from ``generator``
+        (the packed engine draws each run's noise from the run's own generator)."""
         mean, log_std = self.actor(emb)
         std = log_std.exp()
-        eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        eps = noise if noise is not None else torch.randn(mean.shape, generator=generator, device=mean.device,
+                                                          dtype=mean.dtype)
         u = mean + std * eps
         gauss_logp = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
         # |da/du| = half * (1 - tanh(u)^2); 2*(log 2 - u - softplus(-2u)) = log(1 - tanh(u)^2), stable

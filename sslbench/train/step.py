@@ -140,20 +140,22 @@ def update_ema(ema: ConvSAC, net: ConvSAC, momentum: float) -> None:
 
 
 def labeled_losses(net: ConvSAC, emb: Tensor, pixels: Tensor, actions: Tensor, rewards: Tensor,
-                   weight: Tensor, alpha: Tensor, gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
-    """Eq. 1 at the labeled pixel. Returns (critic loss, actor loss, log pi of the actor's sample)."""
+                   weight: Tensor, alpha: Tensor, gen: torch.Generator | None,
+                   noise: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq. 1 at the labeled pixel. Returns (critic loss, actor loss, log pi of the actor's sample).
+    ``noise`` (B, 3, 1, 1): the actor sample's standard-normal draw, instead of drawing it from ``gen``."""
     emb_px = at_pixels(emb, pixels)  # (B, E, 1, 1)
     logit = net.critic_logits(emb_px, actions[:, :, None, None]).flatten()
     critic = losses.labeled_critic_loss(logit, rewards, weight)
     emb_px_d = emb_px.detach()  # the actor loss trains the actor head only
-    a, logp = net.sample(emb_px_d, gen)
+    a, logp = net.sample(emb_px_d, gen, noise)
     q_a = net.critic(emb_px_d, a).flatten()
     actor = losses.labeled_actor_loss(alpha, logp.flatten(), q_a, weight)
     return critic, actor, logp.flatten()
 
 
 def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, alpha: Tensor,
-                     gen: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+                     gen: torch.Generator | None, noise: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Eq. 2 on the strong view's embedding ``emb_s``, with one critic forward for both losses.
 
     ``Q(s_hat, pi(s_hat))`` is evaluated once, at a reparameterized sample ``A ~ pi(.|s_hat)`` of the actor
@@ -162,13 +164,53 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
     backpropagates the critic loss into the critic parameters only (encoder + critic head: the action
     then acts as a constant) and the actor loss into the actor parameters only (the
     critic head passes the gradient to the action without being updated). Returns (critic loss, actor
-    loss, log pi (B, H, W)).
+    loss, log pi (B, H, W)). ``noise`` (B, 3, H, W): the sample's standard-normal draw, instead of drawing it
+    from ``gen``.
     """
-    a_s, logp_s = net.sample(emb_s.detach(), gen)
+    a_s, logp_s = net.sample(emb_s.detach(), gen, noise)
     logit_s = net.critic_logits(emb_s, a_s)
     critic = losses.unlabeled_critic_loss(lam, target, logit_s)
     actor = losses.unlabeled_actor_loss(lam, logp_s, torch.sigmoid(logit_s), alpha)
     return critic, actor, logp_s
+
+
+def labeled_inputs(batch: Batch, weak, labeled_view: str) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """What Eq. 1 sees: (states, pixels clamped into the frame, actions, per-sample weight) of the weak view
+    (weight 0 where the labeled pixel left it) or, with ``labeled_view = "none"``, of the original state."""
+    if labeled_view == "weak":
+        states, pixels, actions = weak.states, weak.pixels, weak.actions
+        weight = weak.inside.to(batch.rewards.dtype)
+    else:
+        states, pixels, actions = batch.states, batch.pixels, batch.actions
+        weight = torch.ones_like(batch.rewards)
+    h, w = states.shape[-2:]
+    pixels = torch.stack([pixels[:, 0].clamp(0, h - 1), pixels[:, 1].clamp(0, w - 1)], 1)
+    return states, pixels, actions, weight
+
+
+@torch.no_grad()
+def weak_to_original(q_w: Tensor, weak_tf) -> tuple[Tensor, Tensor]:
+    """The weak view's Q (B, H, W) in the original frame, normalized by its bilinear support inside the weak
+    view, and the pixels that support fully covers: ``(q_o, valid_o)`` (module docstring)."""
+    from sslbench import augment
+
+    maps_o, valid_o = augment.warp_map(torch.stack([q_w, torch.ones_like(q_w)], 1), weak_tf, None, "bilinear")
+    support = maps_o[:, 1]
+    valid_o = valid_o & (support >= FULL_SUPPORT)
+    q_o = (maps_o[:, 0] / support.clamp_min(FULL_SUPPORT)).clamp(0.0, 1.0) * valid_o
+    return q_o, valid_o
+
+
+@torch.no_grad()
+def original_to_strong(mask_o: Tensor, q_o: Tensor, strong) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The mask and Q of the original frame in the strong view (nearest): ``(mask_s, q_hat_s, valid_s,
+    labeled_s)``, ``labeled_s`` the labeled pixel where it is still inside the strong view."""
+    from sslbench import augment
+
+    maps, valid_s = augment.warp_map(torch.stack([mask_o.to(q_o.dtype), q_o], 1), None, strong.tf, "nearest")
+    mask_s, q_hat_s = maps[:, 0] > 0.5, maps[:, 1]
+    labeled_s = one_hot_pixels(strong.pixels, tuple(q_o.shape[-2:]), strong.inside)
+    return mask_s, q_hat_s, valid_s, labeled_s
 
 
 def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str, Tensor]:
@@ -186,14 +228,8 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     # 1. the weak view and the labeled losses (Eq. 1)
     need_weak = use_ssl or cfg.augment.labeled_view == "weak"
     weak = augment.weak(batch.states, batch.pixels, batch.actions, gen, cfg.augment) if need_weak else None
-    if cfg.augment.labeled_view == "weak":
-        lab_states, lab_pixels, lab_actions = weak.states, weak.pixels, weak.actions
-        lab_weight = weak.inside.to(batch.rewards.dtype)
-    else:
-        lab_states, lab_pixels, lab_actions = batch.states, batch.pixels, batch.actions
-        lab_weight = torch.ones_like(batch.rewards)
+    lab_states, lab_pixels, lab_actions, lab_weight = labeled_inputs(batch, weak, cfg.augment.labeled_view)
     emb = net.encode(lab_states)
-    lab_pixels = torch.stack([lab_pixels[:, 0].clamp(0, shape[0] - 1), lab_pixels[:, 1].clamp(0, shape[1] - 1)], 1)
     critic_l, actor_l, logp_l = labeled_losses(net, emb, lab_pixels, lab_actions, batch.rewards,
                                                lab_weight, alpha, gen)
 
@@ -210,10 +246,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
                 q_w = pl_net(weak.states)[0]
             # 2b. weak -> original frame (Q normalized by the bilinear support inside the weak view, only
             # fully supported pixels kept); select (curriculum update + threshold)
-            maps_o, valid_o = augment.warp_map(torch.stack([q_w, torch.ones_like(q_w)], 1), weak.tf, None, "bilinear")
-            support = maps_o[:, 1]
-            valid_o = valid_o & (support >= FULL_SUPPORT)
-            q_o = (maps_o[:, 0] / support.clamp_min(FULL_SUPPORT)).clamp(0.0, 1.0) * valid_o
+            q_o, valid_o = weak_to_original(q_w, weak.tf)
             candidates = valid_o & ~one_hot_pixels(batch.pixels, shape)
             mask_o = learner.labeler.select(q_o, candidates, batch.index)
             fraction = (mask_o & candidates).sum() / candidates.sum().clamp_min(1)
@@ -221,9 +254,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
         # 2c. original -> strong view; weights lambda
         strong = augment.strong(batch.states, batch.pixels, batch.actions, gen, cfg.augment)
         with torch.no_grad():
-            maps, valid_s = augment.warp_map(torch.stack([mask_o.to(q_o.dtype), q_o], 1), None, strong.tf, "nearest")
-            mask_s, q_hat_s = maps[:, 0] > 0.5, maps[:, 1]
-            labeled_s = one_hot_pixels(strong.pixels, shape, strong.inside)
+            mask_s, q_hat_s, valid_s, labeled_s = original_to_strong(mask_o, q_o, strong)
             lam = learner.labeler.weights(mask_s & valid_s, confidence(q_hat_s), valid_s & ~labeled_s)
             target_s = pseudo_labels(q_hat_s)
         # 2d. unlabeled losses on the strong view (Eq. 2)
