@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -89,8 +90,28 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, cache_di
     At the end of an ``ok`` run the final EMA network gets the dense ground-truth figures (where the eval
     split has ``gt_q``) and, with ``evaluation.sim``, its closed-loop success in the simulator (the
     baselines' rates cached in ``cache_dir`` when given: every run of a grid plays the same bins)."""
-    from sslbench.dataset import load_split
-    from sslbench.model.checkpoint import FORMAT, FORMAT_VERSION, build_model, read_checkpoint
+    run = open_run(cfg, out_dir)
+    if isinstance(run, dict):
+        return run
+    try:
+        outcome = _epochs(run, progress)
+        run.final_evaluation(outcome, cache_dir)
+    except (KeyboardInterrupt, UserError):
+        raise
+    except Exception as exc:  # the run failed: record why, keep the last checkpoint for a retry
+        return run.fail(exc)
+    return run.write_result(outcome)
+
+
+def open_run(cfg: TrainConfig, out_dir: str | Path, load_split=None) -> "Run | dict":
+    """Everything :func:`train` does before the first epoch: check what a user can get wrong (before anything
+    is written), load the splits (``load_split(path, name, size=None)``, default
+    :func:`sslbench.dataset.load_split`), write ``config.json`` and ``metrics.jsonl``, build the learner and
+    restore it from ``out_dir``'s checkpoint. Returns the :class:`Run`, or the ``result.json`` of a run that
+    needs no more work. The packed engine (``sslbench.train.packed``) opens each of its runs with it."""
+    if load_split is None:
+        from sslbench.dataset import load_split
+    from sslbench.model.checkpoint import build_model, read_checkpoint
     from sslbench.model.convsac import ConvSAC
     from sslbench.train.step import Learner
 
@@ -122,7 +143,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, cache_di
     done = finished_result(out, CHECKPOINT, "epochs", cfg.epochs)
     if done is not None:
         return done
-    result_path = out / "result.json"
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", resolved)
 
@@ -148,8 +168,89 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, cache_di
 
     baseline, best_constant = constant_predictor_mse(train_split.rewards, eval_split)
     constants = constant_mse(float(train_split.rewards.float().mean()), eval_split)
+    run = Run(cfg, out, device, resolved, train_split, eval_split, val_split, image_shape, learner, state,
+              baseline, best_constant, constants)
+    write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
+    return run
 
-    def result(status: str, diverged_epoch: int | None = None, reason: str | None = None) -> dict:
+
+@dataclass
+class Run:
+    """One opened run (:func:`open_run`): its splits, learner and progress ``state`` (epoch, history, wall time,
+    resume record, final figures), and the writes of its run directory."""
+
+    cfg: TrainConfig
+    out: Path
+    device: torch.device
+    resolved: dict
+    train_split: Any
+    eval_split: Any
+    val_split: Any
+    image_shape: tuple[int, int]
+    learner: Any  # sslbench.train.step.Learner
+    state: dict
+    baseline: float
+    best_constant: float
+    constants: dict
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.train_split.states.shape[0])
+
+    @property
+    def has_lower_bound(self) -> bool:
+        """Whether the threshold-above-tau_lb figures apply (``PseudoLabeler.above_lower_bound``'s rule)."""
+        return self.cfg.ssl.variant in ("flexmatch", "freematch") and self.cfg.ssl.tau_lb is not None
+
+    def payload(self) -> dict:
+        """The checkpoint: the model format, the learner's state, the progress state and the config."""
+        from sslbench.model.checkpoint import FORMAT, FORMAT_VERSION
+
+        return {"format": FORMAT, "format_version": FORMAT_VERSION,
+                "network": self.cfg.network.model_dump(mode="json"), "resolution": list(self.image_shape),
+                **self.learner.state_dict(), **self.state, "config": self.resolved}
+
+    def end_epoch(self, epoch: int, means: list[float], above_pixels: float, above_steps: float, nonfinite: bool,
+                  t0: float) -> tuple | None:
+        """After the steps of ``epoch`` (0-based; ``means`` of :data:`METRIC_KEYS` over its steps, the
+        threshold-above-tau_lb means, whether a loss was non-finite, the epoch's start ``t0``): the divergence
+        checks, evaluation, the metrics line, checkpoint and ``metrics.jsonl``. Returns the outcome
+        ``("diverged", epoch, reason)``, or None to go on."""
+        from sslbench.train.evaluate import evaluate
+
+        cfg, state, learner = self.cfg, self.state, self.learner
+        if nonfinite or not all(math.isfinite(v) for v in means):
+            return ("diverged", epoch + 1, f"non-finite loss in epoch {epoch + 1}")
+        ev = evaluate(learner.ema, self.eval_split, self.device)
+        if not math.isfinite(ev["eval_mse"]):
+            return ("diverged", epoch + 1, f"non-finite evaluation in epoch {epoch + 1}")
+        val = evaluate(learner.ema, self.val_split, self.device) if self.val_split is not None else {}
+        state["wall_time_s"] = state["wall_time_s"] + time.perf_counter() - t0
+        has_lb = self.has_lower_bound
+        line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev,
+                "val_mse": val.get("eval_mse"), "val_mse_attempts": val.get("eval_mse_attempts"),
+                "threshold_above_lb_steps": above_steps if has_lb else None,
+                "threshold_above_lb_pixels": above_pixels if has_lb else None,
+                "wall_time_s": state["wall_time_s"]}
+        if cfg.ssl.variant == "on":
+            line["pseudo_label_fraction"] = None
+        line = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in line.items()}
+        state["history"].append(line)
+        state["epoch"] = epoch + 1
+        write_bytes(self.out / CHECKPOINT, _save_bytes(self.payload()))
+        write_text(self.out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
+        return None
+
+    def final_evaluation(self, outcome: tuple, cache_dir: str | Path | None = None) -> None:
+        """For an ``ok`` outcome, :func:`final_evaluation` of the EMA network once (kept in the checkpoint)."""
+        if outcome[0] == "ok" and not self.state["final"]:
+            self.state["final"] = final_evaluation(self.cfg, self.learner.ema, self.eval_split, self.device,
+                                                   self.image_shape, cache_dir)
+            write_bytes(self.out / CHECKPOINT, _save_bytes(self.payload()))
+
+    def result(self, status: str, diverged_epoch: int | None = None, reason: str | None = None) -> dict:
+        """The ``result.json`` of the run as it stands."""
+        cfg, state = self.cfg, self.state
         last = state["history"][-1] if state["history"] else {}
         ssl = cfg.ssl.variant != "on"
         fr = [h["pseudo_label_fraction"] for h in state["history"]]
@@ -159,33 +260,26 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, cache_di
             "epochs": state["epoch"], "status": status, "diverged_epoch": diverged_epoch, "reason": reason,
             "pseudo_label_fraction_first": fr[0] if ssl and fr else None,
             "pseudo_label_fraction_last": fr[-1] if ssl and fr else None,
-            "train_size": n, "wall_time_s": state["wall_time_s"], "device": str(device),
-            "constant_predictor_mse": baseline, "best_constant_mse": best_constant, "variant": cfg.ssl.variant,
-            "constant_mse_attempts": constants["constant_mse_attempts"],
-            "constant_mse_negatives": constants["constant_mse_negatives"],
+            "train_size": self.num_samples, "wall_time_s": state["wall_time_s"], "device": str(self.device),
+            "constant_predictor_mse": self.baseline, "best_constant_mse": self.best_constant, "variant": cfg.ssl.variant,
+            "constant_mse_attempts": self.constants["constant_mse_attempts"],
+            "constant_mse_negatives": self.constants["constant_mse_negatives"],
             "val_mse": last.get("val_mse"),
             "resumed_with_changes": list(state["resumed_with_changes"]),
             **state["final"],
         }
 
-    write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
-    try:
-        payload = lambda: {"format": FORMAT, "format_version": FORMAT_VERSION,  # noqa: E731
-                           "network": cfg.network.model_dump(mode="json"), "resolution": list(image_shape),
-                           **learner.state_dict(), **state, "config": resolved}
-        outcome = _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out, progress, payload)
-        if outcome[0] == "ok" and not state["final"]:
-            state["final"] = final_evaluation(cfg, learner.ema, eval_split, device, image_shape, cache_dir)
-            write_bytes(out / CHECKPOINT, _save_bytes(payload()))
-    except (KeyboardInterrupt, UserError):
-        raise
-    except Exception as exc:  # the run failed: record why, keep the last checkpoint for a retry
-        res = result("failed", reason=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500])
-        write_json(result_path, res)
+    def write_result(self, outcome: tuple) -> dict:
+        """Write and return ``result.json`` for the outcome ``("ok",)`` or ``("diverged", epoch, reason)``."""
+        res = self.result(*outcome)
+        write_json(self.out / "result.json", res)
         return res
-    res = result(*outcome)
-    write_json(result_path, res)
-    return res
+
+    def fail(self, exc: BaseException) -> dict:
+        """Record an exception as a ``failed`` result (the last checkpoint stays for a retry)."""
+        res = self.result("failed", reason=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500])
+        write_json(self.out / "result.json", res)
+        return res
 
 
 FINAL_KEYS = ("dense_gt_mse", "dense_gt_constant_mse", "dense_gt_mse_policy", "dense_gt_constant_mse_policy",
@@ -217,19 +311,26 @@ def final_evaluation(cfg: TrainConfig, net, eval_split, device, image_shape, cac
     return out
 
 
-def _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out, progress, payload):
+def epoch_randomness(seed: int, epoch: int, n: int, device: torch.device) -> tuple[torch.Tensor, torch.Generator]:
+    """Epoch ``epoch``'s shuffle of the ``n`` training samples (on ``device``) and the generator of its
+    augmentation and actor samples (module docstring)."""
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(epoch_seed(seed, epoch, 0)))
+    gen = torch.Generator(device=device).manual_seed(epoch_seed(seed, epoch, 1))
+    return perm.to(device), gen
+
+
+def _epochs(run: Run, progress: bool) -> tuple:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from sslbench.train.evaluate import evaluate
     from sslbench.train.step import Batch, train_step
 
-    states = train_split.states.to(device)
-    pixels = train_split.pixels.long().to(device)
-    actions = train_split.actions.float().to(device)
-    rewards = train_split.rewards.float().to(device)
+    cfg, learner, device, state = run.cfg, run.learner, run.device, run.state
+    states = run.train_split.states.to(device)
+    pixels = run.train_split.pixels.long().to(device)
+    actions = run.train_split.actions.float().to(device)
+    rewards = run.train_split.rewards.float().to(device)
     n, bsz = states.shape[0], cfg.optim.batch_size
     steps = math.ceil(n / bsz)
-    has_lb = cfg.ssl.variant in ("flexmatch", "freematch") and cfg.ssl.tau_lb is not None  # above_lower_bound's rule
     learner.net.train()
     columns = [TextColumn("[bold]train[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
@@ -237,9 +338,7 @@ def _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out
         task = bar.add_task(cfg.ssl.variant, total=cfg.epochs, completed=state["epoch"])
         for epoch in range(state["epoch"], cfg.epochs):
             t0 = time.perf_counter()
-            perm = torch.randperm(n, generator=torch.Generator().manual_seed(epoch_seed(cfg.seed, epoch, 0)))
-            perm = perm.to(device)
-            gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, epoch, 1))
+            perm, gen = epoch_randomness(cfg.seed, epoch, n, device)
             sums = torch.zeros(len(METRIC_KEYS) + 2, device=device)
             nonfinite = torch.zeros((), dtype=torch.bool, device=device)
             for i in range(steps):
@@ -249,24 +348,8 @@ def _epochs(cfg, learner, train_split, eval_split, val_split, device, state, out
                 sums += torch.stack([*(stats[k] for k in METRIC_KEYS), above, (above > 0).to(above.dtype)])
                 nonfinite |= stats["nonfinite"]
             *means, above_pixels, above_steps = (sums / steps).tolist()  # the one sync of the epoch
-            if bool(nonfinite) or not all(math.isfinite(v) for v in means):
-                return ("diverged", epoch + 1, f"non-finite loss in epoch {epoch + 1}")
-            ev = evaluate(learner.ema, eval_split, device)
-            if not math.isfinite(ev["eval_mse"]):
-                return ("diverged", epoch + 1, f"non-finite evaluation in epoch {epoch + 1}")
-            val = evaluate(learner.ema, val_split, device) if val_split is not None else {}
-            state["wall_time_s"] = state["wall_time_s"] + time.perf_counter() - t0
-            line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev,
-                    "val_mse": val.get("eval_mse"), "val_mse_attempts": val.get("eval_mse_attempts"),
-                    "threshold_above_lb_steps": above_steps if has_lb else None,
-                    "threshold_above_lb_pixels": above_pixels if has_lb else None,
-                    "wall_time_s": state["wall_time_s"]}
-            if cfg.ssl.variant == "on":
-                line["pseudo_label_fraction"] = None
-            line = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in line.items()}
-            state["history"].append(line)
-            state["epoch"] = epoch + 1
-            write_bytes(out / CHECKPOINT, _save_bytes(payload()))
-            write_text(out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
-            bar.update(task, advance=1, description=f"{cfg.ssl.variant} mse {ev['eval_mse']:.4f}")
+            outcome = run.end_epoch(epoch, means, above_pixels, above_steps, bool(nonfinite), t0)
+            if outcome is not None:
+                return outcome
+            bar.update(task, advance=1, description=f"{cfg.ssl.variant} mse {state['history'][-1]['eval_mse']:.4f}")
     return ("ok",)
