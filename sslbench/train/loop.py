@@ -237,6 +237,7 @@ class Run:
         line = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in line.items()}
         state["history"].append(line)
         state["epoch"] = epoch + 1
+        state["final"] = {}  # figures of an earlier network (a finished run continued with more epochs)
         write_bytes(self.out / CHECKPOINT, _save_bytes(self.payload()))
         write_text(self.out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
         return None
