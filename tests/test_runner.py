@@ -230,3 +230,86 @@ def test_slurm_engine_through_submitit(tmp_path, local_grid):
     task = {"run_id": "x"}
     requeued = job.checkpoint(task)  # on preemption: the same callable and task, resumed from checkpoint.pt
     assert requeued.function is job and requeued.args == (task,)
+
+
+# -- packs: many runs in one process (sslbench.train.packed) ------------------------------------------------
+
+
+def assert_close_results(a: dict, b: dict, rtol=1e-4, atol=1e-6) -> None:
+    """The packed engine's tolerance (tests/test_train_packed.py): floats within rtol/atol, the rest equal."""
+    import math
+
+    assert a.keys() == b.keys()
+    for name in a:
+        for x, y in [(a[name]["result"], b[name]["result"]), *zip(a[name]["metrics"], b[name]["metrics"])]:
+            assert x.keys() == y.keys()
+            for k in x:
+                if isinstance(x[k], float) and isinstance(y[k], float):
+                    tol = 0.05 if k == "actor_angle_deg_median" else atol
+                    assert math.isclose(x[k], y[k], rel_tol=rtol, abs_tol=tol), (name, k, x[k], y[k])
+                else:
+                    assert x[k] == y[k], (name, k)
+
+
+def test_packed_engine_gives_the_local_engines_runs(tmp_path, local_grid):
+    recipe, local_runs, _, _ = local_grid
+    runs = tmp_path / "runs"
+    plan = plan_for(recipe, runs, only="topk=full")
+    summary = execute(plan, EngineOptions(engine="packed", pack=4, workers=1, threads=1), runs)
+    assert summary.ok and summary.count("ok", "diverged") == len(plan.runs) == 5
+    sizes = []
+    for run in plan.runs:
+        d = Path(run.run_dir)
+        meta = read_json(d / "run.json")
+        assert RUN_JSON_KEYS <= set(meta) and meta["compute_time_s"] > 0 and (d / "DONE").exists()
+        sizes.append(meta["pack_size"])
+    assert sorted(sizes) == [1, 4, 4, 4, 4]  # 5 runs in packs of up to 4
+    assert_close_results(results(runs), results(local_runs))
+    again = execute(plan_for(recipe, runs, only="topk=full"), EngineOptions(engine="packed", pack=4), runs)
+    assert again.outcomes == [] and again.skipped_done == 5
+
+
+def test_pack_groups_runs_that_can_train_together(tmp_path, dataset):
+    from sslbench.runner.ablate import task_of
+    from sslbench.runner.engines import make_groups
+
+    recipe = ci_recipe(tmp_path, dataset)
+    plan = plan_for(recipe, tmp_path / "runs")  # 7 runs: ON n12 / n24, FixMatch, 4 adaptive, all n12 but one
+    tasks = [task_of(r, 1, None) for r in plan.runs]
+    groups = make_groups(tasks, pack=3)
+    assert [len(g) for g in groups] == [3, 3, 1]
+    assert groups[0][0]["axes"]["train_size"] == 24  # the longest run first: runs of a pack end together
+    assert [len(g) for g in make_groups(tasks, pack=None, runs_per_job=3)] == [3, 3, 1]
+
+
+def test_ray_and_slurm_tasks_train_packs(tmp_path, local_grid):
+    pytest.importorskip("ray")
+    pytest.importorskip("submitit")
+    recipe, local_runs, _, _ = local_grid
+    for engine, extra in (("ray", {"pack": 2}), ("slurm", {"pack": 2, "cluster": "debug", "time_min": 5}),
+                          ("slurm", {"runs_per_job": 2, "cluster": "debug", "time_min": 5})):
+        runs = tmp_path / f"{engine}-{'pack' if 'pack' in extra else 'batch'}"
+        plan = plan_for(recipe, runs, only="variant=on|fixmatch")
+        summary = execute(plan, EngineOptions(engine=engine, workers=2, threads=1, **extra), runs)
+        assert summary.ok and summary.count("ok") == 3, (engine, summary.outcomes)
+        mine = results(runs)
+        assert_close_results(mine, {name: results(local_runs)[name] for name in mine})
+        sizes = sorted(str(read_json(Path(r.run_dir) / "run.json").get("pack_size")) for r in plan.runs)
+        assert sizes == (["None"] * 3 if "runs_per_job" in extra else ["1", "2", "2"]), engine
+
+
+def test_fractional_gpus_on_slurm_and_pack_on_local_are_one_line_errors(tmp_path, dataset):
+    from sslbench.errors import UserError
+    from sslbench.runner.engines import SlurmEngine
+
+    pytest.importorskip("submitit")
+    with pytest.raises(UserError, match="whole GPUs.*--pack"):
+        SlurmEngine(EngineOptions(engine="slurm", gpus_per_run=0.5, cluster="debug"), tmp_path)
+    recipe = ci_recipe(tmp_path, dataset)
+    for args, words in ((["--engine", "local", "--pack", "4"], "--engine packed"),
+                        (["--engine", "slurm", "--gpus-per-run", "0.5"], "whole GPUs"),
+                        (["--engine", "packed", "--runs-per-job", "2"], "--runs-per-job")):
+        proc = _cli("ablate", "--grid", str(recipe), "--runs-dir", str(tmp_path / "runs"), *args)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 2 and words in err and len(err.strip().splitlines()) == 1, (args, err)
+    assert not (tmp_path / "runs").exists()

@@ -27,16 +27,24 @@ def ablate(
     workers: int = typer.Option(None, "--workers", min=1,
                                 help="Runs at a time (default: cores / threads; 1 on CUDA; slurm: 64 array tasks)."),
     threads: int = typer.Option(1, "--threads-per-run", min=1, help="Torch/OMP/MKL threads inside each run."),
-    engine: str = typer.Option("local", "--engine", help="local (process pool), ray or slurm (submitit)."),
+    engine: str = typer.Option("local", "--engine", help="local (process pool, a process per run), packed (a "
+                               "process per pack of runs trained as one batched model), ray or slurm (submitit)."),
+    pack: int = typer.Option(None, "--pack", min=1, help="packed (default 8), ray, slurm: train up to N runs of the "
+                             "same network shape and data together, one task per pack."),
+    runs_per_job: int = typer.Option(1, "--runs-per-job", min=1, help="slurm, without --pack: runs one after "
+                                     "another in one job."),
+    worker_output: bool = typer.Option(False, "--worker-output", help="ray: show the workers' output here."),
     device: str = typer.Option(None, "--device", help="Override the recipe's train.device (cpu, cuda, cuda:1)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (runs, done, estimated time) and stop."),
     only: str = typer.Option(None, "--only", help=ONLY_HELP),
     report: Path = typer.Option(None, "--report", help="Write the report (sslbench report) here after the grid."),
     address: str = typer.Option(None, "--address", help="ray: cluster address, e.g. 'auto'; default starts a local Ray."),
     cpus_per_run: float = typer.Option(None, "--cpus-per-run", help="ray/slurm: CPUs per run (default: threads)."),
-    gpus_per_run: float = typer.Option(None, "--gpus-per-run", help="ray: GPU fraction per run (0.25 = 4 runs per GPU); slurm: GPUs per job."),
+    gpus_per_run: float = typer.Option(None, "--gpus-per-run", help="ray: GPU fraction per task (0.25 = 4 runs per "
+                                       "GPU); slurm: whole GPUs per job (to share a GPU, --pack). A task is a run, "
+                                       "or a pack with --pack."),
     partition: str = typer.Option(None, "--partition", help="slurm: partition."),
-    time_min: int = typer.Option(60, "--time-min", help="slurm: time limit per run, minutes (requeued runs resume)."),
+    time_min: int = typer.Option(60, "--time-min", help="slurm: time limit per job, minutes (requeued runs resume)."),
 ) -> None:
     """Run a recipe's grid: collect its dataset if missing, skip DONE runs, resume partial ones, record failures."""
     import importlib.util
@@ -56,13 +64,20 @@ def ablate(
         plan_grid,
         prepare_dataset,
     )
-    from sslbench.runner.engines import EngineOptions
+    from sslbench.runner.engines import DEFAULT_PACK, ENGINES, EngineOptions
     from sslbench.runner.recipe import base_config, load_recipe
 
     console = results()
     recipe = load_recipe(grid)
-    if engine not in ("local", "ray", "slurm"):
-        raise UserError(f"--engine {engine!r}: choose local, ray or slurm")
+    if engine not in ENGINES:
+        raise UserError(f"--engine {engine!r}: choose {', '.join(ENGINES)}")
+    if pack and engine == "local":
+        raise UserError("--pack needs --engine packed (or ray, slurm); local trains one run per process")
+    if runs_per_job > 1 and (engine != "slurm" or pack):
+        raise UserError("--runs-per-job is for --engine slurm without --pack")
+    if gpus_per_run is not None and engine == "slurm" and gpus_per_run != int(gpus_per_run):
+        raise UserError(f"--gpus-per-run {gpus_per_run:g}: Slurm gives a job whole GPUs; to share one GPU between "
+                        "runs, pack them (--pack N: N runs in one job on --gpus-per-run 1)")
     extra = {"ray": ("ray", "ray"), "slurm": ("submitit", "slurm")}.get(engine)
     if extra and importlib.util.find_spec(extra[0]) is None:
         raise UserError(f"--engine {engine} needs {extra[0]}: pip install 'sslbench[{extra[1]}]'")
@@ -70,9 +85,10 @@ def ablate(
     dev = device or base.device
     workers = workers or (64 if engine == "slurm" else default_workers(threads, dev))
     if gpus_per_run is None:
-        gpus_per_run = 1.0 if dev.startswith("cuda") and engine != "local" else 0.0
+        gpus_per_run = 1.0 if dev.startswith("cuda") and engine not in ("local", "packed") else 0.0
     opts = EngineOptions(engine=engine, workers=workers, threads=threads, address=address,
-                         cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, partition=partition, time_min=time_min)
+                         cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, partition=partition, time_min=time_min,
+                         pack=pack, runs_per_job=runs_per_job, worker_output=worker_output)
 
     # the plan first (validates --only and every grid point), then the data
     probe = plan_grid(recipe, grid, runs_dir, None, only=only, device=device)
@@ -134,8 +150,10 @@ def ablate(
                           "-" if not o.get("compute_time_s") else f"{o['compute_time_s']:.1f}s")
         return Group(head, table)
 
+    packs = opts.pack or (DEFAULT_PACK if engine == "packed" else None)
+    layout = f"{engine}, {workers} x {threads} threads" + (f", packs of up to {packs} runs" if packs else "")
     console.print(f"[bold]ablate[/bold] {grid}: {len(plan.runs)} runs, {done} done, {len(plan.runs) - done} to run "
-                  f"({engine}, {workers} x {threads} threads), about {_fmt_s(eta)} ({basis}); runs in {runs_dir}")
+                  f"({layout}), about {_fmt_s(eta)} ({basis}); runs in {runs_dir}")
     if done == len(plan.runs):
         summary = execute(plan, opts, runs_dir)  # nothing to run: no live display
     else:

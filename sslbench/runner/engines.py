@@ -1,8 +1,14 @@
-"""Executors for single runs. The grid and the results store stay in sslbench; an engine only
-ships one task dict to :func:`sslbench.runner.worker.execute_run` and hands back its outcome.
+"""Executors of runs. The grid and the results store stay in sslbench; an engine only ships task dicts
+to :mod:`sslbench.runner.worker` and hands back one outcome per run.
 
-Every engine has ``start(tasks)``, ``poll(timeout) -> list[outcome]``, ``running() -> int``,
-``pending() -> int`` and ``close()``.
+A unit of work is one run (:func:`~sslbench.runner.worker.execute_run`), a pack of runs trained as one
+batched model (``--pack N``: :func:`~sslbench.runner.worker.execute_pack`; the ``packed`` engine, and Ray or
+Slurm tasks) or, on Slurm, a batch of runs one after another (``--runs-per-job K``). :func:`make_groups` forms
+packs from runs that can share one (same :func:`sslbench.train.packed.pack_key`, the same number of steps
+done), longest first so that runs of a pack end together.
+
+Every engine has ``start(tasks)``, ``poll(timeout) -> list[outcome]``, ``running() -> int`` and
+``pending() -> int`` (runs, not units) and ``close()``.
 """
 
 from __future__ import annotations
@@ -18,21 +24,30 @@ from pydantic import Field
 
 from sslbench.config import StrictModel
 from sslbench.errors import UserError
-from sslbench.runner.worker import execute_run, start_parent_watch
+from sslbench.runner.worker import DEFAULT_TRAIN, execute_pack, execute_run, execute_runs, start_parent_watch
+
+ENGINES = ("local", "packed", "ray", "slurm")
 
 
 class EngineOptions(StrictModel):
     engine: str = "local"
-    workers: int = Field(1, ge=1)
-    threads: int = Field(1, ge=1, description="torch threads per run")
+    workers: int = Field(1, ge=1, description="units of work at a time (runs, packs or batches)")
+    threads: int = Field(1, ge=1, description="torch threads per run (per pack with --pack)")
     start_method: str = Field("auto", description="local: auto (forkserver on Linux, else spawn) | spawn | forkserver")
     address: str | None = Field(None, description="ray: cluster address ('auto'); None starts a local Ray")
-    cpus_per_run: float | None = Field(None, gt=0, description="ray/slurm: CPUs per run (default: threads)")
-    gpus_per_run: float = Field(0.0, ge=0, description="ray: fractions allowed; slurm: whole GPUs")
+    cpus_per_run: float | None = Field(None, gt=0, description="ray/slurm: CPUs per task (default: threads)")
+    gpus_per_run: float = Field(0.0, ge=0, description="ray: GPUs per task, fractions allowed; slurm: whole GPUs")
+    pack: int | None = Field(None, ge=1, description="packed, ray, slurm: runs trained together as one batched model")
+    runs_per_job: int = Field(1, ge=1, description="slurm: runs one after another in one job (without --pack)")
+    worker_output: bool = Field(False, description="ray: show the workers' output in this terminal")
     partition: str | None = None
-    time_min: int = Field(60, ge=1, description="slurm: time limit per run in minutes")
+    time_min: int = Field(60, ge=1, description="slurm: time limit per job in minutes")
     slurm_folder: str | None = Field(None, description="slurm: submitit logs (default RUNS_DIR/.submitit)")
     cluster: str | None = Field(None, description="slurm: submitit cluster ('slurm', 'local', 'debug'); None detects")
+
+
+#: runs per pack of ``--engine packed`` without ``--pack``
+DEFAULT_PACK = 8
 
 
 def _failed(task: dict, exc: BaseException) -> dict:
@@ -40,10 +55,55 @@ def _failed(task: dict, exc: BaseException) -> dict:
     return {"run_id": task["run_id"], "name": task["name"], "status": "failed", "reason": reason}
 
 
+def _packable(task: dict) -> None:
+    from sslbench.runner.store import TRAIN_CONFIG
+
+    if (task.get("config_model") or TRAIN_CONFIG) != TRAIN_CONFIG or (task.get("train_fn") or DEFAULT_TRAIN) != DEFAULT_TRAIN:
+        raise UserError("--pack trains offline training runs (sslbench ablate) only; run these without --pack")
+
+
+def _pack_order(task: dict) -> tuple[str, int, int]:
+    """(pack key, steps done, -steps in all) of a task: runs pack by the first two, longest first."""
+    import math
+
+    from sslbench.train.config import TrainConfig
+    from sslbench.train.packed import pack_key
+
+    cfg = TrainConfig.model_validate(task["config"])
+    steps = math.ceil(cfg.train_size / cfg.optim.batch_size) if cfg.train_size else 1  # else: count epochs
+    metrics = Path(task["run_dir"]) / "metrics.jsonl"  # one line per epoch done (written with the checkpoint)
+    done = len(metrics.read_text().splitlines()) if metrics.exists() else 0
+    return pack_key(cfg), done * steps, -cfg.epochs * steps
+
+
+def make_groups(tasks: list[dict], pack: int | None, runs_per_job: int = 1) -> list[list[dict]]:
+    """Units of work: packs of at most ``pack`` runs that can train together (when ``pack``), else batches
+    of ``runs_per_job`` runs in plan order."""
+    if not pack:
+        return [tasks[i:i + runs_per_job] for i in range(0, len(tasks), runs_per_job)]
+    for task in tasks:
+        _packable(task)
+    keyed: dict[tuple, list[tuple[int, dict]]] = {}
+    for task in tasks:
+        key, done, length = _pack_order(task)
+        keyed.setdefault((key, done), []).append((length, task))
+    groups = []
+    for members in keyed.values():
+        members.sort(key=lambda m: m[0])  # stable: plan order among runs of one length
+        runs = [task for _, task in members]
+        groups += [runs[i:i + pack] for i in range(0, len(runs), pack)]
+    return groups
+
+
+def _as_list(result: dict | list[dict]) -> list[dict]:
+    return result if isinstance(result, list) else [result]
+
+
 #: Imported once by the forkserver, so runs forked from it start warm (missing modules are skipped).
 #: torch._dynamo alone takes ~3 s: torch.optim imports it on the first optimizer.
 PRELOAD = ["torch", "torch._dynamo", "torch.optim", "zarr", "sslbench.runner.worker", "sslbench.train",
-           "sslbench.train.loop", "sslbench.train.step", "sslbench.train.evaluate", "sslbench.dataset",
+           "sslbench.train.loop", "sslbench.train.step", "sslbench.train.evaluate", "sslbench.train.packed",
+           "sslbench.ssl.packed", "sslbench.dataset",
            "sslbench.model.convsac", "sslbench.model.checkpoint"]
 
 
@@ -70,7 +130,8 @@ def _local_init() -> None:
 
 
 class LocalEngine:
-    """A standard-library process pool, one fresh process per run (``max_tasks_per_child=1``).
+    """A standard-library process pool, one fresh process per run (``max_tasks_per_child=1``), or per pack
+    of runs for the ``packed`` engine.
 
     On Linux the processes fork from a forkserver that has imported torch once, so a run does not
     pay 1-2 s of interpreter start and imports; elsewhere (or with ``start_method='spawn'``) each run
@@ -85,13 +146,15 @@ class LocalEngine:
             raise UserError(f"start method {method!r}: use spawn or forkserver")
         ctx = start_context(method)
         self.workers = opts.workers
+        self.pack = (opts.pack or DEFAULT_PACK) if opts.engine == "packed" else None
         self.pool = cf.ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, max_tasks_per_child=1,
                                            initializer=_local_init)
-        self.futures: dict[cf.Future, dict] = {}
+        self.futures: dict[cf.Future, list[dict]] = {}
 
     def start(self, tasks: list[dict]) -> None:
-        for task in tasks:
-            self.futures[self.pool.submit(execute_run, task)] = task
+        for group in make_groups(tasks, self.pack):
+            fut = self.pool.submit(execute_pack, group) if self.pack else self.pool.submit(execute_run, group[0])
+            self.futures[fut] = group
 
     def poll(self, timeout: float) -> list[dict]:
         if not self.futures:
@@ -99,18 +162,19 @@ class LocalEngine:
         done, _ = cf.wait(list(self.futures), timeout=timeout, return_when=cf.FIRST_COMPLETED)
         outcomes = []
         for fut in done:
-            task = self.futures.pop(fut)
+            group = self.futures.pop(fut)
             try:
-                outcomes.append(fut.result())
+                outcomes += _as_list(fut.result())
             except BaseException as exc:  # the worker process died (killed, out of memory)
-                outcomes.append(_failed(task, exc))
+                outcomes += [_failed(task, exc) for task in group]
         return outcomes
 
     def running(self) -> int:
-        return min(self.workers, sum(1 for f in self.futures if f.running()))
+        busy = sorted((len(g) for f, g in self.futures.items() if f.running()), reverse=True)
+        return sum(busy[:self.workers])
 
     def pending(self) -> int:
-        return len(self.futures)
+        return sum(len(g) for g in self.futures.values())
 
     def close(self) -> None:
         for fut in self.futures:
@@ -119,7 +183,9 @@ class LocalEngine:
 
 
 class RayEngine:
-    """Ray tasks: ``address='auto'`` joins a running cluster, otherwise a local one is started."""
+    """Ray tasks (one per run, or per pack with ``pack``): ``address='auto'`` joins a running cluster,
+    otherwise a local one is started. Every node must see the runs directory and the dataset at the same
+    paths (a shared filesystem); ``worker_output`` shows the tasks' output here."""
 
     def __init__(self, opts: EngineOptions):
         try:
@@ -131,18 +197,20 @@ class RayEngine:
         self._started = False
         if not ray.is_initialized():
             if opts.address:
-                ray.init(address=opts.address, include_dashboard=False, log_to_driver=False)
+                ray.init(address=opts.address, include_dashboard=False, log_to_driver=opts.worker_output)
             else:
                 ray.init(num_cpus=max(1, int(round(opts.workers * cpus))), include_dashboard=False,
-                         log_to_driver=False)
+                         log_to_driver=opts.worker_output)
             self._started = True
-        self.remote = ray.remote(execute_run).options(num_cpus=cpus, num_gpus=opts.gpus_per_run, max_retries=0)
-        self.refs: dict[Any, dict] = {}
+        self.pack = opts.pack
+        fn = execute_pack if self.pack else execute_run
+        self.remote = ray.remote(fn).options(num_cpus=cpus, num_gpus=opts.gpus_per_run, max_retries=0)
+        self.refs: dict[Any, list[dict]] = {}
         self.workers = opts.workers
 
     def start(self, tasks: list[dict]) -> None:
-        for task in tasks:
-            self.refs[self.remote.remote(task)] = task
+        for group in make_groups(tasks, self.pack):
+            self.refs[self.remote.remote(group if self.pack else group[0])] = group
 
     def poll(self, timeout: float) -> list[dict]:
         if not self.refs:
@@ -152,18 +220,18 @@ class RayEngine:
             ready, _ = self.ray.wait(list(self.refs), num_returns=len(self.refs), timeout=0)
         outcomes = []
         for ref in ready:
-            task = self.refs.pop(ref)
+            group = self.refs.pop(ref)
             try:
-                outcomes.append(self.ray.get(ref))
+                outcomes += _as_list(self.ray.get(ref))
             except Exception as exc:
-                outcomes.append(_failed(task, exc))
+                outcomes += [_failed(task, exc) for task in group]
         return outcomes
 
     def running(self) -> int:
-        return min(self.workers, len(self.refs))
+        return sum(sorted((len(g) for g in self.refs.values()), reverse=True)[:self.workers])
 
     def pending(self) -> int:
-        return len(self.refs)
+        return sum(len(g) for g in self.refs.values())
 
     def close(self) -> None:
         for ref in self.refs:
@@ -186,8 +254,21 @@ class CheckpointableRun(_Checkpointable):
         return execute_run(task)
 
 
+class CheckpointableRuns(_Checkpointable):
+    """Several runs as one submitit job, a pack (``packed=True``) or one after another; requeued with the
+    same tasks on preemption: finished runs are DONE and skipped, the others resume from their checkpoints."""
+
+    def __init__(self, packed: bool):
+        self.packed = packed
+
+    def __call__(self, tasks: list[dict]) -> list[dict]:
+        return execute_pack(tasks) if self.packed else execute_runs(tasks)
+
+
 class SlurmEngine:
-    """submitit job arrays (one array task per run), ``slurm_array_parallelism`` = workers."""
+    """submitit job arrays, ``slurm_array_parallelism`` = workers: one array task per run, per pack
+    (``pack``) or per batch of ``runs_per_job`` runs (one Slurm job per run of a few seconds is mostly
+    scheduling). A job gets whole GPUs: a fractional ``gpus_per_run`` is refused (pack the runs instead)."""
 
     def __init__(self, opts: EngineOptions, runs_dir: Path):
         try:
@@ -196,22 +277,34 @@ class SlurmEngine:
             raise UserError("--engine slurm needs submitit: pip install 'sslbench[slurm]'") from None
         folder = Path(opts.slurm_folder) if opts.slurm_folder else runs_dir / ".submitit"
         self.executor = submitit.AutoExecutor(folder=folder / "%j", cluster=opts.cluster)
+        gpus = opts.gpus_per_run
+        if gpus != int(gpus):
+            raise UserError(f"--gpus-per-run {gpus:g}: Slurm gives a job whole GPUs; to share one GPU between runs, "
+                            "pack them (--pack N: N runs in one job on --gpus-per-run 1)")
         params: dict[str, Any] = {
             "timeout_min": opts.time_min, "cpus_per_task": int(opts.cpus_per_run or opts.threads),
             "slurm_array_parallelism": opts.workers, "name": "sslbench-ablate",
         }
-        if opts.gpus_per_run:
-            params["gpus_per_node"] = int(opts.gpus_per_run)
+        if gpus:
+            params["gpus_per_node"] = int(gpus)
         if opts.partition:
             params["slurm_partition"] = opts.partition
         self.executor.update_parameters(**params)
-        self.jobs: dict[Any, dict] = {}
+        self.jobs: dict[Any, list[dict]] = {}
         self.workers = opts.workers
+        self.pack, self.runs_per_job = opts.pack, opts.runs_per_job
 
     def start(self, tasks: list[dict]) -> None:
-        if tasks:
-            jobs = self.executor.map_array(CheckpointableRun(), tasks)
-            self.jobs.update(zip(jobs, tasks))
+        groups = make_groups(tasks, self.pack, self.runs_per_job)
+        if not groups:
+            return
+        if not self.pack and self.runs_per_job == 1:
+            jobs = self.executor.map_array(CheckpointableRun(), [g[0] for g in groups])
+        else:
+            fn = CheckpointableRuns(packed=bool(self.pack))
+            with self.executor.batch():  # one job array
+                jobs = [self.executor.submit(fn, group) for group in groups]
+        self.jobs.update(zip(jobs, groups))
 
     def poll(self, timeout: float) -> list[dict]:
         deadline = time.monotonic() + timeout
@@ -222,28 +315,32 @@ class SlurmEngine:
             time.sleep(min(1.0, max(0.0, deadline - time.monotonic())))
         outcomes = []
         for job in finished:
-            task = self.jobs.pop(job)
+            group = self.jobs.pop(job)
             try:
-                outcomes.append(job.result())
+                outcomes += _as_list(job.result())
             except Exception as exc:
-                outcomes.append(_failed(task, exc))
+                outcomes += [_failed(task, exc) for task in group]
         return outcomes
 
     def running(self) -> int:
-        return min(self.workers, len(self.jobs))
+        return sum(sorted((len(g) for g in self.jobs.values()), reverse=True)[:self.workers])
 
     def pending(self) -> int:
-        return len(self.jobs)
+        return sum(len(g) for g in self.jobs.values())
 
     def close(self) -> None:
         pass  # submitted jobs keep running on the cluster; a later ablate picks up their DONE runs
 
 
 def make_engine(opts: EngineOptions, runs_dir: Path):
-    if opts.engine == "local":
+    if opts.pack and opts.engine == "local":
+        raise UserError("--pack needs --engine packed (or ray, slurm); local trains one run per process")
+    if opts.runs_per_job > 1 and opts.engine != "slurm":
+        raise UserError("--runs-per-job is for --engine slurm")
+    if opts.engine in ("local", "packed"):
         return LocalEngine(opts)
     if opts.engine == "ray":
         return RayEngine(opts)
     if opts.engine == "slurm":
         return SlurmEngine(opts, runs_dir)
-    raise UserError(f"--engine {opts.engine!r}: choose local, ray or slurm")
+    raise UserError(f"--engine {opts.engine!r}: choose {', '.join(ENGINES)}")

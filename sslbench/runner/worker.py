@@ -1,4 +1,5 @@
-"""What runs inside a worker process (local pool, Ray task or Slurm job): one run, start to DONE.
+"""What runs inside a worker process (local pool, Ray task or Slurm job): one run, start to DONE
+(:func:`execute_run`), several in a row (:func:`execute_runs`) or a pack (:func:`execute_pack`).
 
 Takes and returns plain dicts, so every engine can ship it. Torch is imported only after the
 thread budget is set.
@@ -79,31 +80,105 @@ def execute_run(task: dict) -> dict:
             return _outcome(task, "done", **_summary(run_dir))
         threads = int(task.get("threads") or 1)
         torch_threads = set_thread_budget(threads)
-        model = _load(task.get("config_model") or TRAIN_CONFIG)
-        cfg = model.model_validate({**task["config"], "threads": threads})
-        meta = {
-            "run_id": task["run_id"], "name": task["name"], "block": task["block"], "axes": task["axes"],
-            "sslbench_version": __version__, **task.get("meta", {}),
-            "device": cfg.device, "host": platform.node(), "threads": threads, "torch_threads": torch_threads, "compute_time_s": None,
-        }
-        write_json(run_dir / "run.json", meta)
+        cfg = _config(task, threads)
+        meta = _start_meta(task, cfg, threads, torch_threads)
         train = _load(task.get("train_fn") or DEFAULT_TRAIN)
         t0 = time.perf_counter()
         try:
             result = train(cfg, run_dir, progress=False) or {}
         except Exception as exc:  # a failing run is recorded and the grid goes on
-            write_text(run_dir / "error.txt", traceback.format_exc())
-            result = {**(read_json(run_dir / "result.json") or {}), "status": "failed",
-                      "reason": f"{type(exc).__name__}: {exc}".splitlines()[0][:500]}
-            write_json(run_dir / "result.json", result)
-        meta["compute_time_s"] = round(time.perf_counter() - t0, 3)
-        write_json(run_dir / "run.json", meta)
-        status = result.get("status", "ok")
-        if status in ("ok", "diverged"):
-            write_text(run_dir / DONE, "")
-        return _outcome(task, status, **_summary(run_dir))
+            result = _record_failure(run_dir, exc)
+        return _finish(task, meta, result, time.perf_counter() - t0)
     finally:
         lock.release()
+
+
+def execute_runs(tasks: list[dict]) -> list[dict]:
+    """Several runs one after the other in this process (a Slurm job of ``--runs-per-job`` runs)."""
+    return [execute_run(task) for task in tasks]
+
+
+def execute_pack(tasks: list[dict], mode: str = "grouped") -> list[dict]:
+    """Train the runs of ``tasks`` as packs in this process (:func:`sslbench.train.packed.train_pack`), each
+    under its lock; the outcomes as :func:`execute_run` gives them, in the order of ``tasks``. Every run gets
+    its own directory, ``run.json`` (``compute_time_s``: its share of the pack's time; ``pack_size``) and
+    ``DONE``, as a run trained alone does."""
+    outcomes: dict[int, dict] = {}
+    locks, todo = [], []
+    try:
+        for i, task in enumerate(tasks):
+            run_dir = Path(task["run_dir"])
+            lock = RunLock(run_dir)
+            if not lock.acquire():
+                outcomes[i] = _outcome(task, "locked")
+            elif is_done(run_dir):
+                lock.release()
+                outcomes[i] = _outcome(task, "done", **_summary(run_dir))
+            else:
+                locks.append(lock)
+                todo.append(i)
+        if todo:
+            from sslbench.train.packed import train_pack
+
+            threads = int(tasks[todo[0]].get("threads") or 1)
+            torch_threads = set_thread_budget(threads)
+            cfgs, metas = {}, {}
+            for i in todo:
+                try:
+                    cfgs[i] = _config(tasks[i], threads)
+                except Exception as exc:  # noqa: BLE001 - an invalid config fails its run only
+                    outcomes[i] = _finish(tasks[i], None, _record_failure(Path(tasks[i]["run_dir"]), exc), None)
+                    continue
+                metas[i] = _start_meta(tasks[i], cfgs[i], threads, torch_threads, pack_size=len(todo))
+            order = list(cfgs)
+            results, shares = train_pack([cfgs[i] for i in order], [Path(tasks[i]["run_dir"]) for i in order],
+                                         mode=mode)
+            for i, result, share in zip(order, results, shares):
+                if isinstance(result, BaseException):
+                    result = _record_failure(Path(tasks[i]["run_dir"]), result)
+                outcomes[i] = _finish(tasks[i], metas[i], result or {}, share)
+    finally:
+        for lock in locks:
+            lock.release()
+    return [outcomes[i] for i in range(len(tasks))]
+
+
+def _config(task: dict, threads: int):
+    model = _load(task.get("config_model") or TRAIN_CONFIG)
+    return model.model_validate({**task["config"], "threads": threads})
+
+
+def _start_meta(task: dict, cfg, threads: int, torch_threads: int, **extra: Any) -> dict:
+    """``run.json`` as written before training (``compute_time_s`` None until the run ends)."""
+    meta = {
+        "run_id": task["run_id"], "name": task["name"], "block": task["block"], "axes": task["axes"],
+        "sslbench_version": __version__, **task.get("meta", {}),
+        "device": cfg.device, "host": platform.node(), "threads": threads, "torch_threads": torch_threads,
+        "compute_time_s": None, **extra,
+    }
+    write_json(Path(task["run_dir"]) / "run.json", meta)
+    return meta
+
+
+def _record_failure(run_dir: Path, exc: BaseException) -> dict:
+    """An exception that escaped training: ``error.txt`` (the traceback) and a ``failed`` result.json."""
+    write_text(run_dir / "error.txt", "".join(traceback.format_exception(exc)))
+    result = {**(read_json(run_dir / "result.json") or {}), "status": "failed",
+              "reason": f"{type(exc).__name__}: {exc}".splitlines()[0][:500]}
+    write_json(run_dir / "result.json", result)
+    return result
+
+
+def _finish(task: dict, meta: dict | None, result: dict, seconds: float | None) -> dict:
+    """``run.json`` with the compute time, ``DONE`` for an ok or diverged run; the outcome."""
+    run_dir = Path(task["run_dir"])
+    if meta is not None:
+        meta["compute_time_s"] = None if seconds is None else round(seconds, 3)
+        write_json(run_dir / "run.json", meta)
+    status = result.get("status", "ok")
+    if status in ("ok", "diverged"):
+        write_text(run_dir / DONE, "")
+    return _outcome(task, status, **_summary(run_dir))
 
 
 def _summary(run_dir: Path) -> dict:
