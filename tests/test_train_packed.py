@@ -206,6 +206,23 @@ def test_grouped_encoder_is_the_encoder():
         assert torch.allclose(emb[r], net.encode(s[r]), atol=1e-5)
 
 
+def test_an_encoder_the_grouped_form_does_not_know_trains_through_vmap():
+    from torch import nn
+
+    from sslbench.train.packed import PackedNet, grouped_supported
+
+    lrn = learners([{"variant": "on"}] * 2)
+    assert PackedNet(lrn[0].net).mode == "grouped"
+    for x in lrn:
+        x.net.encoder.down[0].append(nn.Identity())
+    assert not grouped_supported(lrn[0].net)
+    pk = PackedLearner(lrn)
+    assert pk.net.mode == "vmap"
+    s = torch.rand(2, 3, 7, 16, 16)
+    emb = pk.net.encode(pk.params, pk.buffers, s)
+    assert all(torch.allclose(emb[r], lrn[r].net.encode(s[r]), atol=1e-5) for r in range(2))
+
+
 def test_no_host_sync_in_the_packed_step():
     import inspect
 

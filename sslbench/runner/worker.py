@@ -98,7 +98,7 @@ def execute_runs(tasks: list[dict]) -> list[dict]:
     return [execute_run(task) for task in tasks]
 
 
-def execute_pack(tasks: list[dict], mode: str = "grouped") -> list[dict]:
+def execute_pack(tasks: list[dict], mode: str = "auto") -> list[dict]:
     """Train the runs of ``tasks`` as packs in this process (:func:`sslbench.train.packed.train_pack`), each
     under its lock; the outcomes as :func:`execute_run` gives them, in the order of ``tasks``. Every run gets
     its own directory, ``run.json`` (``compute_time_s``: its share of the pack's time; ``pack_size``) and

@@ -17,11 +17,15 @@ every run at a time. Each run keeps everything that makes it the run it is alone
 The step itself (:func:`packed_step`) is ``train_step`` with a run axis: the per-sample parts (augmentation,
 the matching, the labeled inputs) run on the (P*B) batch of all runs through the same functions, the losses
 (:func:`sslbench.train.step.labeled_losses` / ``unlabeled_losses``) and heads run per run under
-``torch.func.vmap`` of the model's own methods, and the encoder runs as grouped convolutions
-(``mode="grouped"``, the default: on a CPU about 1.3-1.6x faster than ``vmap`` of the encoder, which ``mode="vmap"``
-keeps as the reference; ``sslbench bench`` reports both). Every run's per-epoch work (evaluation, metrics line,
-checkpoint, result) is the single-run code (:class:`sslbench.train.loop.Run`) on that run's unstacked networks,
-so a packed run's directory is the one a single run writes, resumable by either engine.
+``torch.func.vmap`` of the model's own methods, and the encoder runs as grouped convolutions (run r's channels
+are the r-th group of every convolution and GroupNorm; :func:`grouped_encode`). ``vmap`` of ``ConvSAC.encode``
+(``mode="vmap"``) computes the same with the model's own code, but reshapes the maps to and from the grouped
+layout around every layer: the encoder's forward+backward took 1.3-1.6x as long on a CPU (packs of 4 and 16 at
+32x32), a whole pack step 1.08-1.15x (``sslbench bench``: ``train.packed_vmap_vs_grouped``). The default
+``mode="auto"`` takes the grouped form wherever it knows every encoder layer (:func:`grouped_supported`) and
+vmap otherwise. Every run's per-epoch work (evaluation, metrics line, checkpoint, result) is the single-run
+code (:class:`sslbench.train.loop.Run`) on that run's unstacked networks, so a packed run's directory is the
+one a single run writes, resumable by either engine.
 
 Equivalence: a packed run's numbers equal the run alone up to float32 rounding (the batched kernels sum in
 another order), which tests/test_train_packed.py bounds for every variant; resuming a pack from its runs'
@@ -99,6 +103,22 @@ class _Call(nn.Module):
         return fn(self.net, *args)
 
 
+#: the encoder layers :func:`grouped_encode` has a grouped form of
+GROUPED_LAYERS = (nn.Conv2d, nn.GroupNorm, nn.ReLU)
+
+
+def grouped_supported(template: ConvSAC) -> bool:
+    """Whether :func:`grouped_encode` knows every layer of the encoder's blocks (zero-padded convolutions,
+    GroupNorm, ReLU) and its structure (down and up blocks of layers, a 1x1 ``out`` convolution)."""
+    enc = getattr(template, "encoder", None)
+    if enc is None or not all(hasattr(enc, a) for a in ("down", "up", "out", "normalize")):
+        return False
+    layers = [layer for block in [*enc.down, *enc.up] for layer in block]
+    return (all(isinstance(layer, GROUPED_LAYERS) for layer in layers)
+            and all(layer.padding_mode == "zeros" for layer in layers if isinstance(layer, nn.Conv2d))
+            and isinstance(enc.out, nn.Conv2d) and enc.out.kernel_size == (1, 1))
+
+
 def _grouped_block(block: nn.Sequential, prefix: str, p: dict[str, Tensor], x: Tensor, runs: int) -> Tensor:
     """A block of the encoder (3x3 convolutions, GroupNorm, ReLU) on (B, P*C, H, W) maps, as grouped ops."""
     for i, layer in enumerate(block):
@@ -150,11 +170,17 @@ def grouped_encode(template: ConvSAC, p: dict[str, Tensor], states: Tensor) -> T
 
 class PackedNet:
     """The P networks of a pack as functions of their stacked parameters: :meth:`encode` (grouped
-    convolutions or vmap) and :meth:`call` (any ConvSAC method, per run, under vmap)."""
+    convolutions or vmap) and :meth:`call` (any ConvSAC method, per run, under vmap).
 
-    def __init__(self, template: ConvSAC, mode: str = "grouped"):
-        if mode not in ("grouped", "vmap"):
-            raise ValueError(f"packed network mode must be 'grouped' or 'vmap', not {mode!r}")
+    ``mode``: ``"grouped"`` (:func:`grouped_encode`), ``"vmap"`` (``vmap`` of ``ConvSAC.encode`` itself) or
+    ``"auto"``: grouped where :func:`grouped_supported`, else vmap (an encoder with a layer the grouped form
+    does not know still trains, the slower way)."""
+
+    def __init__(self, template: ConvSAC, mode: str = "auto"):
+        if mode not in ("auto", "grouped", "vmap"):
+            raise ValueError(f"packed network mode must be 'auto', 'grouped' or 'vmap', not {mode!r}")
+        if mode == "auto":
+            mode = "grouped" if grouped_supported(template) else "vmap"
         self.template = copy.deepcopy(template).to("meta")
         self.mode = mode
         self._call = _Call(self.template)
@@ -245,7 +271,7 @@ class PackedLearner:
     ``learners[r]`` stays run r's own learner: :meth:`sync` copies the run's current state into it (for its
     evaluation and checkpoint); its pseudo-labeler is live (it holds views of the stacked state)."""
 
-    def __init__(self, learners: list[Learner], mode: str = "grouped"):
+    def __init__(self, learners: list[Learner], mode: str = "auto"):
         from sslbench.ssl.packed import PackedPseudoLabeler
 
         first = learners[0]
@@ -542,7 +568,7 @@ class _Slot:
 
 
 def train_pack(cfgs: list[TrainConfig], out_dirs: list, progress: bool = False, cache_dir=None,
-               mode: str = "grouped", pack: int | None = None) -> tuple[list, list[float]]:
+               mode: str = "auto", pack: int | None = None) -> tuple[list, list[float]]:
     """Train the runs ``cfgs`` into ``out_dirs`` as packs (:func:`partition`), every run's directory exactly as
     :func:`sslbench.train.loop.train` writes it (and resumable by it). Returns, per run, its ``result.json``
     (or the exception that stopped it before training: a bad config, a missing split) and its share of the
