@@ -28,10 +28,12 @@ def test_ssl_quick_json(cli):
     finally:
         torch.set_num_threads(1)
     figures = check_figures(code, out)
-    assert set(figures) == {"ssl.step_ratio", "ssl.contextual_overhead", "ssl.soft_overhead", "ssl.topk_overhead"}
-    ratio = figures["ssl.step_ratio"]
-    assert ratio["ok"] == (ratio["value"] <= 2.2)
+    assert set(figures) == {"ssl.eq2_added", "ssl.step_ratio", "ssl.contextual_overhead", "ssl.soft_overhead",
+                            "ssl.topk_overhead"}
+    ratio, added = figures["ssl.step_ratio"], figures["ssl.eq2_added"]
+    assert ratio["ok"] is None and added["ok"] == (added["value"] <= 0.5) and added["target"] == "<= 0.5"
     assert 1.0 < ratio["value"] < 10.0  # an SSL step does more than an ON step
+    assert -1.0 < added["value"] < ratio["value"] - 1.0  # the step minus two passes, in ON steps
     assert "1 thread(s)" in ratio["detail"] and "two forward-backward passes" in ratio["detail"]
 
 
@@ -48,3 +50,10 @@ def test_whole_quick_bench(cli):
     figures = check_figures(code, out)
     stages = {name.split(".")[0] for name in figures}
     assert stages == {"dataset", "ingest", "sim", "train", "ssl", "runner"}
+
+
+def test_bench_device_is_checked_in_one_line(cli):
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA machine accepts --device cuda")
+    code, out, err = cli("bench", "--only", "ssl", "--device", "cuda")
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1 and "CUDA" in err

@@ -340,3 +340,14 @@ def test_split_cache_gives_load_splits_prefixes(data):
     cache = SplitCache({(data, "train"): 24})
     small, big = cache(data, "train", size=12), cache(data, "train", size=24)
     assert small.states.data_ptr() == big.states.data_ptr()  # one copy of the data
+
+
+def test_the_gpu_figures_compute_on_any_device():
+    """``sslbench bench --device cuda`` measures them on a GPU; here the same code on the CPU, tiny."""
+    from sslbench.train.bench import gpu_figures
+
+    figures = {f.name: f for f in gpu_figures("cpu", res=16, packs=(1, 2), network=NET, reps=1)}
+    assert set(figures) == {"train.packed_steps_per_s_p1", "train.packed_steps_per_s_p2", "train.paper_grid_hours"}
+    assert all(math.isfinite(f.value) and f.value > 0 for f in figures.values())
+    grid = figures["train.paper_grid_hours"]
+    assert grid.ok == (grid.value <= 1.0) and "225 runs" in grid.detail and "packs of 2" in grid.detail

@@ -1,7 +1,7 @@
 """``sslbench bench``: the speed and size figures that the issues set targets for.
 
-Each stage ships ``sslbench/<stage>/bench.py`` with ``run(quick: bool) -> list[Figure]``;
-this module collects them. ``quick`` keeps the whole benchmark to about a minute.
+Each stage ships ``sslbench/<stage>/bench.py`` with ``run(quick: bool) -> list[Figure]`` (or
+``run(quick, device=None)`` where the figures depend on the device); this module collects them. ``quick`` keeps the whole benchmark to about a minute.
 """
 
 from __future__ import annotations
@@ -50,7 +50,12 @@ def available_modules() -> list[str]:
     return found
 
 
-def run_all(quick: bool, only: str | None = None, on_module: Callable[[str], None] | None = None) -> list[Figure]:
+def run_all(quick: bool, only: str | None = None, on_module: Callable[[str], None] | None = None,
+            device: str | None = None) -> list[Figure]:
+    """Every module's figures; ``device`` goes to the modules whose ``run`` takes one (``run(quick, device)``:
+    the training and SSL figures, and the GPU-only ones on ``cuda``)."""
+    import inspect
+
     figures: list[Figure] = []
     for name in available_modules():
         short = name.split(".")[1]
@@ -58,5 +63,7 @@ def run_all(quick: bool, only: str | None = None, on_module: Callable[[str], Non
             continue
         if on_module:
             on_module(short)
-        figures.extend(importlib.import_module(name).run(quick))
+        run = importlib.import_module(name).run
+        takes_device = "device" in inspect.signature(run).parameters
+        figures.extend(run(quick, device=device) if takes_device else run(quick))
     return figures

@@ -1,10 +1,12 @@
-"""Speed figures of SSL-ConvSAC (issue 6): the SSL step against the ON step, and the cost of the
+"""Speed figures of SSL-ConvSAC (issues 6, 19): what Eq. 2 costs on top of the ON step, and the cost of the
 contextual curriculum, soft weighting and top-k.
 
-``ssl.step_ratio`` times whole training steps (``sslbench.train.step.train_step``), FixMatch
-against ON, at batch 4 and 128 x 128 (quick: 64 x 64): one warm-up step each, then N repetitions
+``ssl.eq2_added`` and ``ssl.step_ratio`` time whole training steps (``sslbench.train.step.train_step``),
+FixMatch against ON, at batch 4 and 128 x 128 (quick: 64 x 64): one warm-up step each, then N repetitions
 with the steps interleaved (ON, SSL, encoder pass, ON, ...) so that load drifts on a shared machine
-hit all alike. The figure is the ratio of the medians. On a CPU the steps run on one torch thread,
+hit all alike. The ratio is that of the medians. ``ssl.eq2_added`` is the method's own cost (docs/method.md):
+the SSL step minus two forward-backward passes (the ON step plus one more encoder forward+backward),
+in ON steps; the target is 0.5. ``ssl.step_ratio`` is reported beside it. On a CPU the steps run on one torch thread,
 as the runner runs them (one run per core, one thread each: ``runner.2w1t_vs_1w2t``), and the step
 time is the process's CPU time (the step's own work: a step that other processes keep off the core
 is not counted as slower); on CUDA it is wall-clock time (synchronized). The detail gives medians
@@ -124,8 +126,8 @@ def _labeler_fns(res: int, device: torch.device, variants: dict[str, dict],
     return fns
 
 
-def run(quick: bool) -> list[Figure]:
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+def run(quick: bool, device: str | None = None) -> list[Figure]:
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     res = 64 if quick else 128
     step_reps, lab_reps = (3, 10) if quick else (7, 30)
     where = f"batch {BATCH}, {res}x{res}, {device.type}"
@@ -153,13 +155,18 @@ def _measure(device: torch.device, res: int, step_reps: int, lab_reps: int, wher
                 f"= {med['fixmatch'][c] / med['on'][c]:.2f}, min {low['fixmatch'][c] * 1e3:.0f} / "
                 f"{low['on'][c] * 1e3:.0f} ms = {low['fixmatch'][c] / low['on'][c]:.2f}")
 
-    figures = [Figure("ssl.step_ratio", ratio, "x", "<= 2.2", ratio <= 2.2,
-                      f"{clock_detail(clock)}; {clock_detail('wall' if clock == 'cpu' else 'cpu')}; "
-                      f"split: two forward-backward passes (ON step + one encoder pass of "
-                      f"{med['encoder'][clock] * 1e3:.0f} ms) = {floor:.2f}x, what Eq. 2 adds (heads at every "
-                      f"pixel of both views, strong augmentation, matching) = {ratio - floor:.2f}x; {where}, "
-                      f"{threads} thread(s), {step_reps} interleaved repetitions after a warm-up, "
-                      f"figure = {clock} medians")]
+    added = ratio - floor
+    split = (f"two forward-backward passes (ON step + one encoder pass of {med['encoder'][clock] * 1e3:.0f} ms) "
+             f"= {floor:.2f}x, what Eq. 2 adds (heads at every pixel of both views, strong augmentation, "
+             f"matching) = {added:.2f}x")
+    figures = [
+        Figure("ssl.eq2_added", added, "x ON step", "<= 0.5", added <= 0.5,
+               f"SSL step {ratio:.2f}x ON step = {split}; {where}, {threads} thread(s), {step_reps} interleaved "
+               f"repetitions after a warm-up, {clock} medians"),
+        Figure("ssl.step_ratio", ratio, "x", "reported", None,
+               f"{clock_detail(clock)}; {clock_detail('wall' if clock == 'cpu' else 'cpu')}; split: {split}; {where}, "
+               f"{threads} thread(s), {step_reps} interleaved repetitions after a warm-up, figure = {clock} medians"),
+    ]
 
     variants = {
         "flex": {"variant": "flexmatch"}, "flex_ctx": {"variant": "flexmatch", "contextual": True},
