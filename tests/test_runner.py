@@ -267,6 +267,10 @@ def test_packed_engine_gives_the_local_engines_runs(tmp_path, local_grid):
     assert_close_results(results(runs), results(local_runs))
     again = execute(plan_for(recipe, runs, only="topk=full"), EngineOptions(engine="packed", pack=4), runs)
     assert again.outcomes == [] and again.skipped_done == 5
+    from sslbench.report import write_report
+
+    summary = write_report(runs, tmp_path / "report", recipe_path=recipe, formats="markdown", figures=False)
+    assert (tmp_path / "report" / "table1.md").exists(), summary
 
 
 def test_pack_groups_runs_that_can_train_together(tmp_path, dataset):

@@ -351,3 +351,46 @@ def test_the_gpu_figures_compute_on_any_device():
     assert all(math.isfinite(f.value) and f.value > 0 for f in figures.values())
     grid = figures["train.paper_grid_hours"]
     assert grid.ok == (grid.value <= 1.0) and "225 runs" in grid.detail and "packs of 2" in grid.detail
+
+
+def test_a_diverging_run_diverges_alone(data, tmp_path):
+    """NaN parameters in one run of a pack reach no other run: it diverges, the other trains as it would alone."""
+    a, b = config(data, 0, {"variant": "fixmatch"}, epochs=1), config(data, 1, {"variant": "flexmatch", "tau_lb": 0.5},
+                                                                       epochs=1)
+    for name, c in (("a", a), ("b", b)):
+        train(c, tmp_path / "pack" / name, progress=False)
+    ckpt_path = tmp_path / "pack" / "b" / "checkpoint.pt"
+    ckpt = torch.load(ckpt_path, weights_only=True)
+    ckpt["model"] = {k: torch.full_like(v, float("nan")) for k, v in ckpt["model"].items()}
+    torch.save(ckpt, ckpt_path)
+    (tmp_path / "pack" / "b" / "result.json").unlink()  # so that the run is continued, not taken as done
+    longer = [c.model_copy(update={"epochs": 2}) for c in (a, b)]
+    results, _ = train_pack(longer, [tmp_path / "pack" / "a", tmp_path / "pack" / "b"])
+    assert results[1]["status"] == "diverged" and results[1]["diverged_epoch"] == 2
+    train(longer[0], tmp_path / "alone", progress=False)
+    assert_close_runs(tmp_path / "alone", tmp_path / "pack" / "a")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_no_host_sync_in_the_packed_step_on_cuda():
+    variants = [v for _, v, _ in CASES]
+    lrn = []
+    for i, ssl in enumerate(variants):
+        cfg = config("unused", i, ssl, train_size=None, device="cuda")
+        torch.manual_seed(i)
+        lrn.append(Learner.create(cfg, ConvSAC(cfg.network).cuda(), (16, 16), 8))
+    pk = PackedLearner(lrn)
+    p, b, dev = len(variants), 4, torch.device("cuda")
+    gens = [torch.Generator(device=dev).manual_seed(r) for r in range(p)]
+    idx = torch.randint(0, 8, (p * b,), device=dev)
+    batch = Batch(torch.rand(p * b, 7, 16, 16, device=dev), torch.randint(0, 16, (p * b, 2), device=dev),
+                  torch.rand(p * b, 3, device=dev) - 0.5, torch.randint(0, 2, (p * b,), device=dev).float(), idx)
+    packed_step(pk, batch, [draw_run(x.cfg, b, (16, 16), gens[r], x.labeler is not None, dev) for r, x in enumerate(lrn)])
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(2):
+            draws = [draw_run(x.cfg, b, (16, 16), gens[r], x.labeler is not None, dev) for r, x in enumerate(lrn)]
+            packed_step(pk, batch, draws)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")

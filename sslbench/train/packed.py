@@ -525,15 +525,16 @@ class SplitCache:
 
         key = (str(path), name)
         if key not in self.loaded:
-            self.loaded[key] = load_split(path, name, size=self.sizes.get(key, size))
-        split = self.loaded[key]
-        if size is None:
-            if key in self.sizes and self.sizes[key] is not None:  # the whole split was not loaded
-                self.loaded[key] = split = load_split(path, name)
-            return split
-        if size > len(split):
-            self.loaded[key] = split = load_split(path, name, size=size)
-        return split_prefix(split, size)
+            want = self.sizes.get(key, size)
+            try:
+                self.loaded[key] = (load_split(path, name, size=want), want is None)
+            except UserError:  # some run asks for more than the split has: that run's error, not the others'
+                self.loaded[key] = (load_split(path, name, size=size), size is None)
+        split, whole = self.loaded[key]
+        if (size is None and not whole) or (size is not None and size > len(split)):
+            split = load_split(path, name, size=size)  # more than was read (raises where the split is smaller)
+            self.loaded[key] = (split, size is None)
+        return split if size is None else split_prefix(split, size)
 
 
 def _steps_done(run) -> int:
