@@ -394,3 +394,14 @@ def test_no_host_sync_in_the_packed_step_on_cuda():
             packed_step(pk, batch, draws)
     finally:
         torch.cuda.set_sync_debug_mode("default")
+
+
+def test_runs_with_a_shorter_last_batch_pack_together(data, tmp_path):
+    """10 attempts at batch 4: every epoch ends with a batch of 2, in both runs at the same step."""
+    cfgs = [config(data, 0, {"variant": "fixmatch"}, 10), config(data, 1, {"variant": "freematch", "topk": 5}, 10)]
+    for i, c in enumerate(cfgs):
+        train(c, tmp_path / "alone" / str(i), progress=False)
+    results, _ = train_pack(cfgs, [tmp_path / "packed" / str(i) for i in range(2)])
+    assert [r["status"] for r in results] == ["ok", "ok"]
+    for i in range(2):
+        assert_close_runs(tmp_path / "alone" / str(i), tmp_path / "packed" / str(i))

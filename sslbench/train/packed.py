@@ -65,7 +65,7 @@ from sslbench.train.step import (
 #: optimizers whose update is elementwise, so that one over stacked tensors is one per run
 ELEMENTWISE_OPTIMIZERS = (torch.optim.Adam, torch.optim.AdamW, torch.optim.SGD)
 #: config keys a run may differ in from the others of its pack (everything else must be equal)
-PER_RUN_KEYS = ("seed", "train_size", "epochs", "threads", "device")
+PER_RUN_KEYS = ("seed", "train_size", "epochs", "threads")
 PER_RUN_SSL_KEYS = ("variant", "tau", "tau_lb", "soft", "contextual", "topk", "freematch_momentum",
                     "flexmatch_warmup", "soft_normalization")
 
@@ -546,7 +546,9 @@ def partition(runs: list, pack: int | None = None) -> list[list]:
     number of steps (one optimizer over their stacked parameters); at most ``pack`` runs each."""
     groups: dict[tuple, list] = {}
     for run in runs:
-        groups.setdefault((pack_key(run.cfg), _steps_done(run), str(run.device)), []).append(run)
+        n, bsz = run.num_samples, run.cfg.optim.batch_size
+        ragged = n if n % bsz else 0  # a shorter last batch: only with runs of the same size (pack_key's rule)
+        groups.setdefault((pack_key(run.cfg), _steps_done(run), str(run.device), ragged), []).append(run)
     out = []
     for members in groups.values():
         size = pack or len(members)
