@@ -29,7 +29,7 @@ def ablate(
     threads: int = typer.Option(1, "--threads-per-run", min=1, help="Torch/OMP/MKL threads inside each run."),
     engine: str = typer.Option("local", "--engine", help="local (process pool, a process per run), packed (a "
                                "process per pack of runs trained as one batched model), ray or slurm (submitit)."),
-    pack: int = typer.Option(None, "--pack", min=1, help="packed (default 8), ray, slurm: train up to N runs of the "
+    pack: int = typer.Option(None, "--pack", min=1, help="packed (default 16), ray, slurm: train up to N runs of the "
                              "same network shape and data together, one task per pack."),
     runs_per_job: int = typer.Option(1, "--runs-per-job", min=1, help="slurm, without --pack: runs one after "
                                      "another in one job."),

@@ -47,7 +47,7 @@ class EngineOptions(StrictModel):
 
 
 #: runs per pack of ``--engine packed`` without ``--pack``
-DEFAULT_PACK = 8
+DEFAULT_PACK = 16
 
 
 def _failed(task: dict, exc: BaseException) -> dict:

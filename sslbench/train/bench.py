@@ -128,9 +128,13 @@ PACK_VARIANTS = [{"variant": "fixmatch"}, {"variant": "flexmatch", "tau_lb": 0.7
 
 def _packed_recipe(root: Path, res: int, widths: list[int], runs: int, epochs: int, device: str) -> Path:
     """The quick recipe's kind of run (batch 4, 60 training attempts, lr 1e-3, shifts scaled to the size) at
-    ``res`` with ``widths``: ON (the grid block) and ``runs - 1`` SSL runs of Table I's kinds."""
+    ``res`` with ``widths``: per seed ON (the grid block) and up to 7 SSL runs of Table I's kinds; ``runs`` a
+    multiple of 8 above 8."""
     import yaml
 
+    per_seed = min(runs, len(PACKED_GRID) + 1)
+    if runs % per_seed:
+        raise ValueError(f"packed bench: {runs} runs are not seeds x {per_seed}")
     scale = res / 128
     data = {
         "dataset": {"path": str(root / "ds"), "train_size": 60, "eval_size": 20, "negatives_per_image": 4},
@@ -138,7 +142,8 @@ def _packed_recipe(root: Path, res: int, widths: list[int], runs: int, epochs: i
                   "network": {"widths": widths, "embed_dim": 16, "head_hidden": 16},
                   "optim": {"batch_size": 4, "lr": 1e-3, "weight_decay": 1e-2},
                   "augment": {"weak_shift_px": 10 * scale, "strong_shift_px": 30 * scale}},
-        "grid": {"axes": {"seed": [0], "train_size": [60]}, "include": PACKED_GRID[:runs - 1]},
+        "grid": {"axes": {"seed": list(range(runs // per_seed)), "train_size": [60]},
+                 "include": PACKED_GRID[:per_seed - 1]},
     }
     path = root / "recipe.yaml"
     path.write_text(yaml.safe_dump(data))
@@ -308,7 +313,7 @@ def gpu_figures(device: str | torch.device, res: int = 128, packs: tuple[int, ..
 def packed_figures(quick: bool, device: str = "cpu") -> list[Figure]:
     """The packed engine's figures on ``device`` (module comment above)."""
     # (runs, epochs, repetitions) at each size: the 64x64 runs cost ~3x as much a step
-    sizes = {32: (4, 2, 1), 64: (4, 1, 1)} if quick else {32: (8, 5, 2), 64: (8, 3, 1)}
+    sizes = {32: (8, 2, 1), 64: (4, 1, 1)} if quick else {32: (16, 4, 2), 64: (8, 2, 1)}
     figures = []
     for res, widths, target in ((32, [8, 16], 1.5), (64, [16, 32], None)):
         runs, epochs, reps = sizes[res]
