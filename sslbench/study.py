@@ -47,10 +47,21 @@ class SplitSpec(StrictModel):
     by: Literal["episode", "attempt"] = "episode"
 
 
+class SyntheticSpec(StrictModel):
+    """``sslbench dataset synthetic``'s settings: box scenes whose reward is a known function of the state."""
+
+    episodes: int = Field(..., ge=1)
+    attempts: int = Field(10, ge=1, description="attempts per episode")
+    resolution: int = Field(32, ge=8, le=512)
+    seed: int = 0
+    with_gt: bool = True
+
+
 class DatasetEntry(StrictModel):
     path: str
     collect: dict[str, Any] | None = Field(None, description="sslbench.sim.CollectConfig (without out) when missing; "
                                            "policy model:@SETTING collects with a pretraining setting's checkpoint")
+    synthetic: SyntheticSpec | None = Field(None, description="make it with the synthetic generator instead")
     split: SplitSpec | None = None
 
 
@@ -63,6 +74,8 @@ class Setting(StrictModel):
     name: str
     note: str = ""
     seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    evaluation: StudyEvaluation | None = Field(None, description="this setting's own evaluation (e.g. on synthetic "
+                                               "data, or at another resolution); default: the study's")
     pretrain: dict[str, Any] | None = None
     train: dict[str, Any] | None = None
 
@@ -93,8 +106,9 @@ def load_study(path: str | Path) -> Study:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UserError(f"study {path}: setting names must be unique; repeated: {', '.join(dup)}")
-    if study.evaluation.data not in study.datasets:
-        raise UserError(f"study {path}: evaluation.data {study.evaluation.data!r} is not one of datasets")
+    for ev in [study.evaluation, *(x.evaluation for x in study.settings if x.evaluation is not None)]:
+        if ev.data not in study.datasets:
+            raise UserError(f"study {path}: evaluation data {ev.data!r} is not one of datasets")
     pretrains = {s.name for s in study.settings if s.kind == "pretrain"}
     for s in study.settings:
         spec = s.pretrain if s.kind == "pretrain" else s.train
@@ -158,7 +172,14 @@ def prepare_dataset(study: Study, name: str, runs: Path, progress: bool = True, 
     sim = importlib.import_module("sslbench.sim.collect")
     entry, path = study.datasets[name], dataset_path(study, name)
     store = DatasetStore.open(path) if path.exists() else None
-    if store is None or (entry.collect is not None and store.get_attr("sslbench.study.collected") is None):
+    if store is None and entry.synthetic is not None:
+        from sslbench.dataset import make_synthetic_dataset
+
+        sy = entry.synthetic
+        log(f"dataset {name}: {sy.episodes} synthetic episodes into {path}")
+        make_synthetic_dataset(path, sy.episodes, sy.attempts, sy.resolution, sy.seed, with_gt=sy.with_gt)
+        store = DatasetStore.open(path)
+    elif store is None or (entry.collect is not None and store.get_attr("sslbench.study.collected") is None):
         if entry.collect is None:
             raise UserError(f"study dataset {name}: {path} does not exist and has no collect settings")
         cfg = validate(sim.CollectConfig, {"out": str(path), **collect_settings(study, name, runs)},
@@ -175,10 +196,14 @@ def prepare_dataset(study: Study, name: str, runs: Path, progress: bool = True, 
         DatasetStore.open(path, mode="a").set_attr("sslbench.study.split", split)
 
 
+def evaluation_of(study: Study, s: Setting) -> StudyEvaluation:
+    return s.evaluation if s.evaluation is not None else study.evaluation
+
+
 def _needs(study: Study, s: Setting) -> set[str]:
     """The settings that must be done (seed 0) before ``s`` runs: its init, and whatever collects its data."""
     spec = s.pretrain if s.kind == "pretrain" else s.train
-    out = {d for d in (dataset_needs(study, spec["data"]), dataset_needs(study, study.evaluation.data)) if d}
+    out = {d for d in (dataset_needs(study, spec["data"]), dataset_needs(study, evaluation_of(study, s).data)) if d}
     if s.kind == "train" and spec.get("init"):
         out.add(spec["init"])
     return out
@@ -204,7 +229,7 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
         if not wave:
             names = sorted({n for s, _ in todo for n in _needs(study, s) if not done(n)})
             raise UserError(f"study: settings {', '.join(names)} must be run first (try without --only)")
-        for name in dict.fromkeys([study.evaluation.data] + [(s.pretrain or s.train)["data"] for s, _ in wave]):
+        for name in dict.fromkeys(d for s, _ in wave for d in (evaluation_of(study, s).data, (s.pretrain or s.train)["data"])):
             prepare_dataset(study, name, runs, progress, log)
         for s, seed in wave:
             log(f"{s.name} seed {seed}")
@@ -254,7 +279,7 @@ def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool 
             write_json(out / "evaluation.json", {**info, "data": None, "sim": None})
             return info
     net, ckpt = ce.load(out / "checkpoint.pt")
-    ev = study.evaluation
+    ev = evaluation_of(study, s)
     info["data"] = ce.evaluate_on_data(net, dataset_path(study, ev.data), "eval")
     info["sim"] = ce.evaluate_in_sim(net, ckpt, ev.sim, cache_dir=runs / ".cache") if ev.sim is not None else None
     write_json(out / "evaluation.json", info)
