@@ -155,6 +155,7 @@ def test_packed_labeler_is_each_runs_labeler_bitwise():
     ("grouped", {}), ("vmap", {}),
     ("grouped", {"augment": {**AUG, "labeled_view": "none"}, "optim": {"lr": 1e-3, "alpha": "auto"}}),
     ("grouped", {"ssl_all": {"pseudo_label_net": "ema", "unlabeled_weight": 0.5}}),
+    ("grouped", {"network": {**NET, "state_skip": True}, "optim": {"lr": 1e-3, "actor_lr": 1e-4}}),
 ])
 def test_packed_step_is_each_runs_train_step(mode, extra):
     extra = dict(extra)
@@ -190,8 +191,9 @@ def test_packed_step_is_each_runs_train_step(mode, extra):
         assert sa["state"].keys() == sp["state"].keys() and sa["state"][0]["step"] == sp["state"][0]["step"]
 
 
-def test_grouped_encoder_is_the_encoder():
-    net_cfg = {"widths": [4, 8, 16], "embed_dim": 8, "head_hidden": 8}
+@pytest.mark.parametrize("state_skip", [False, True])
+def test_grouped_encoder_is_the_encoder(state_skip):
+    net_cfg = {"widths": [4, 8, 16], "embed_dim": 8, "head_hidden": 8, "state_skip": state_skip}
     nets = []
     for seed in range(10, 13):
         torch.manual_seed(seed)

@@ -165,6 +165,9 @@ def grouped_encode(template: ConvSAC, p: dict[str, Tensor], states: Tensor) -> T
     ch, hh, ww = x.shape[1] // runs, x.shape[-2], x.shape[-1]
     columns = x.view(n, runs, ch, hh * ww).permute(1, 2, 0, 3).reshape(runs, ch, n * hh * ww)
     emb = torch.bmm(p["encoder.out.weight"].flatten(2), columns).add_(p["encoder.out.bias"][:, :, None])
+    if enc.state_skip:  # the pixel's own normalized state beside its embedding, as PixelEncoder.forward
+        own = enc.normalize(states.flatten(0, 1)).view(runs, n, c, h * w).permute(0, 2, 1, 3).reshape(runs, c, -1)
+        emb = torch.cat([emb, own], dim=1)
     return emb.view(runs, -1, n, hh, ww).transpose(1, 2)
 
 
