@@ -1,37 +1,40 @@
-# Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (< 60 min with
-# the warm start): 32x32 heightmaps, a tiny network, 40 bins per run, 4 variants x 2 seeds = 8 runs.
+# Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (<= 60 min from
+# nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 36 bins per run,
+# 4 variants x 2 seeds = 8 runs, from the warm start that recipes/quick.yaml and recipes/table1.yaml share.
 #   sslbench online --recipe recipes/online.yaml --runs-dir runs/online --workers 2 --report reports/online
-description: "Table II (quick): online learning in simulation, 32x32, 40 bins of 10-12 objects, 2 seeds"
-pretrain:                       # the warm start, made when the checkpoint is missing
-  checkpoint: runs/online-pretrain/pretrain.pt
+# Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
+# recipe's success fell in every run (the sparse actor loss moved the actor off the seal cone); here the actor
+# stays the warm start's (actor_lr 0) and the critic learns at 1e-4, the replay holds the latest 500 attempts.
+description: "Table II (quick): online learning in simulation, 64x64, 36 bins of 10-12 objects, 2 seeds, from the shared warm start"
+pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
+  checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
-    out: runs/online-pretrain/offline
-    logs: runs/online-pretrain/offline-logs
-    attempts: 300
+    out: runs/warm-start-64/offline
+    logs: runs/warm-start-64/offline-logs
+    attempts: 600
     scene_set: offline
     objects: "4"
     policy: heuristic
-    resolution: 32
-    camera_width: 160
-    camera_height: 120
+    resolution: 64
     seed: 1000
     workers: 2
-  train:                        # sslbench.train.pretrain.PretrainConfig (dense ground-truth pretraining)
-    epochs: 60
+  train:                        # sslbench.train.pretrain.PretrainConfig: dense ground-truth losses (defaults)
+    epochs: 20
     threads: 2
     seed: 0
-    network: {widths: [8, 16], embed_dim: 16, head_hidden: 16}
+    network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
+    optim: {lr: 1.0e-3}
 online:                         # sslbench.online.OnlineConfig: the defaults of every run
-  bins: 40
+  bins: 36
   max_attempts_per_bin: 15      # an episode ends when the bin is clear or after 15 attempts
   train_steps_per_attempt: 10   # the paper's 10:1 asynchronous ratio, interleaved
   replay_capacity: 500
   window: 15                    # SR and BCR over the latest 15 bins
   policy_net: train
   exploration: {rule: epsilon_greedy, epsilon: 0.05, taboo_radius_m: 0.02}
-  sim: {objects: "10-12", scene_set: online, resolution: 32, camera_width: 160, camera_height: 120}
-  optim: {lr: 1.0e-5, batch_size: 4}   # the paper's online learning rate, actor and critic
-  augment: {weak_shift_px: 2.5, strong_shift_px: 7.5}   # the paper's 10/30 px at 128, scaled to 32
+  sim: {objects: "10-12", scene_set: online, resolution: 64}
+  optim: {lr: 1.0e-4, actor_lr: 0.0, batch_size: 4}   # paper: 1e-5 for actor and critic (docs/learning.md)
+  augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}   # the paper's 10/30 px at 128, scaled to 64
   dataset: true                 # ingest each run's episode logs into RUN_DIR/dataset at the end
 grid:
   axes:

@@ -3,6 +3,25 @@
 #   sslbench ablate --grid recipes/paper.yaml --engine ray --address auto --gpus-per-run 0.25
 #   sslbench ablate --grid recipes/paper.yaml --engine slurm --partition gpu --gpus-per-run 1 --time-min 240
 description: "Table I (paper scale): ON 500/3000, FixMatch, FlexMatch and FreeMatch x tau_lb x S x C x top-k, 3 seeds"
+# The paper's evaluation data: grasps on online scenes (10-12 everyday objects) collected by its pretrained
+# ConvSAC (the warm start of recipes/online_paper.yaml, the same spec and checkpoint); its runs train from
+# scratch at the paper's lr 1e-4 (the paper names the warm start for collection and online learning only).
+# The paper collects 900 points but also trains ON on 3000: 3400 are collected here (3000 train, 400 eval).
+pretrain:
+  checkpoint: runs/online-paper-pretrain/pretrain.pt
+  collect:
+    out: runs/online-paper-pretrain/offline
+    logs: runs/online-paper-pretrain/offline-logs
+    attempts: 1000
+    scene_set: offline
+    objects: "4"
+    policy: heuristic
+    resolution: 128
+    seed: 1000
+    workers: 4
+  train:
+    epochs: 100
+    seed: 0
 dataset:
   path: datasets/paper
   train_size: 3000
@@ -10,13 +29,15 @@ dataset:
   split_seed: 0
   negatives_per_image: 4
   collect:                  # sslbench.sim.CollectConfig, used when datasets/paper is missing
-    attempts: 3600
-    scene_set: offline
+    attempts: 3400
+    scene_set: online
     objects: "10-12"
-    policy: heuristic
+    policy: "model:runs/online-paper-pretrain/pretrain.pt"
+    epsilon: 0.1
     resolution: 128
     seed: 0
     workers: 8
+    ground_truth: true
     logs: datasets/paper-logs
 train:                      # defaults of every run (sslbench.train.TrainConfig)
   epochs: 500

@@ -1,67 +1,79 @@
-# Table I's grid shape (75 configurations x 3 seeds = 225 runs) sized for a 2-core laptop:
-# 32x32 heightmaps of online scenes (10-12 everyday objects, the paper's evaluation data), a tiny network,
-# 25 epochs; train sizes 60 and 240 stand in for 500 and 3000.
-#   sslbench ablate --grid recipes/quick.yaml --report reports/quick
-# Single runs measured on the 2-core dev machine (2 runs at a time, 1 thread each, another job running, load ~3)
-# on this recipe's data (300 attempts, 111 successes, 41 on the floor; eval 40 attempts + 160 background negatives;
-# constant predictor (train success rate) 0.162 at n60, 0.165 at n240; best constant in hindsight 0.061):
-#   30 epochs:                              eval MSE (seed 0 / 1 / 2)     wall
-#   on, n60                                 0.107 / 0.134 / 0.076          4-8 s
-#   on, n240                                0.079 / 0.074 / 0.047          18 s
-#   fixmatch tau 0.95 full, n60             0.058                          16 s
-#   flexmatch lb0.9 soft ctx top100, n60    0.072                           9 s
-#   flexmatch lb0.5 hard global top5, n60   0.120                          12 s
-#   freematch lb0.7 hard global full, n60   0.058                          15 s
-#   at epoch 25 (metrics.jsonl): on n60 0.109 / 0.152 / 0.086, on n240 0.066 / 0.058 / 0.053.
-# Before (offline scenes, 5 epochs) every variant gave ~0.24, worse than the constant. Collection epsilon 0.4 and
-# weight decay 1e-4 gave on n240 0.083 / 0.095 / 0.210 (seed 2 overfit the background) against on n60
-# 0.112 / 0.127 / 0.162; weight decay 1e-2 alone: n240 seed 2 0.157; lr 5e-4: n240 seed 2 0.188, n60 0.193.
-# This file (25 epochs), `sslbench ablate --only` from a fresh directory, 2 workers, the other job running:
-#   collect + split + 6 ON runs 47 s: on n60 0.109 / 0.152 / 0.086 (3.7-6.5 s), on n240 0.066 / 0.058 / 0.053
-#   (12.6-17.7 s); 6 flexmatch lb0.9 soft runs (seed 0) 40 s: 0.075-0.100 (8.6-15.1 s each).
-# Expected grid: 216 SSL runs x 40 s / 6 = ~24 min under that load (~16 min at 9 s a run)
-# + ON runs ~36 s + collect and split ~11 s + report: ~21-25 min of the 30 min budget.
-description: "Table I (quick): the paper's grid on 32x32 online heightmaps, 60/240 train attempts, 40 eval, 25 epochs"
+# Table I's findings, sized for a 2-core laptop (~30 min from nothing), on data like the paper's evaluation
+# data: a warm start is pretrained on offline scenes with dense ground truth (shared with recipes/online.yaml
+# and recipes/table1.yaml), it collects 780 grasps on online scenes (10-12 everyday objects) as the paper
+# collects its 900, and every run is fine-tuned from it on the sparse 0/1 rewards.
+#   sslbench ablate --grid recipes/quick.yaml --workers 2 --report reports/quick
+# The 9 cells (27 runs) are those the paper's three findings compare (ON at two sizes, FixMatch, FlexMatch tau_lb 0.9 and
+# 0.5 with and without soft weighting + contextual curriculum, FreeMatch tau_lb 0.7 both ways; all Full), 3
+# seeds; recipes/table1.yaml is all 75 cells at this scale.
+#
+# Why these settings (numbers in docs/learning.md):
+# - 64x64, not 32x32: at 32 px an object is a few pixels and even the analytic heuristic succeeds on 38-45% of
+#   online grasps (64 px: 59-70%); no network trained at 32 px beat a random policy in closed loop.
+# - the warm start: trained from scratch on a few hundred sparse rewards no network learned grasp quality
+#   (a constant beat it on dense ground truth); the paper fine-tunes its pretrained ConvSAC online too.
+# - actor_lr 0: the sparse actor loss (one action per image, at a pixel the critic chose) moved the warm
+#   start's actor off the seal cone (out-of-cone actions 5% -> 34-60%, closed-loop success 0.565 -> 0.33-0.45);
+#   with the actor kept, the critic learns from the rewards and the pseudo-labels (the paper's SSL target is Q).
+# - critic lr 3e-4 and 6 epochs (~380 steps at n250): the paper's 1e-4 x 500 epochs does not fit; 6 epochs
+#   halve the warm start's eval MSE (0.070 -> 0.037 at n250, seed 0).
+description: "Table I findings (quick): 64x64 online heightmaps collected by the warm start, fine-tuned from it; ON 250/600, SSL on 250, 3 seeds"
+pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
+  checkpoint: runs/warm-start-64/pretrain.pt
+  collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
+    out: runs/warm-start-64/offline
+    logs: runs/warm-start-64/offline-logs
+    attempts: 600
+    scene_set: offline
+    objects: "4"
+    policy: heuristic
+    resolution: 64
+    seed: 1000
+    workers: 2
+  train:                        # sslbench.train.pretrain.PretrainConfig: dense ground-truth losses (defaults)
+    epochs: 20
+    threads: 2
+    seed: 0
+    network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
+    optim: {lr: 1.0e-3}
 dataset:
-  path: datasets/quick
-  train_size: 240
-  eval_size: 40
+  path: datasets/quick64
+  train_size: 600
+  eval_size: 140
   split_seed: 0
   negatives_per_image: 4
   collect:
-    attempts: 300
-    scene_set: online       # the paper's evaluation scenes (offline = 4 simple objects, a different task)
+    attempts: 780
+    scene_set: online           # the paper's evaluation scenes, 10-12 everyday objects
     objects: "10-12"
-    policy: heuristic
-    epsilon: 0.8            # paper-like collection explores less (default 0.15, success ~0.6); at 32 px the
-                            # quality map is often empty (a random object pixel) anyway, and exploring gives the
-                            # labeled floor failures (41 of 300 here, 16 at 0.4, 7 at 0.15) that are the only
-                            # signal for the eval's background negatives; success rate here 0.37 (paper ~0.64)
-    resolution: 32
+    policy: "model:runs/warm-start-64/pretrain.pt"   # the paper collects its evaluation data with its warm start
+    epsilon: 0.1
+    resolution: 64
     seed: 0
     workers: 2
-    logs: datasets/quick-logs
+    ground_truth: true          # dense ground truth on the eval images: does a model know grasp quality?
+    logs: datasets/quick64-logs
 train:
-  epochs: 25                # paper: 500; by 25 x 15 steps ON n60 has left the constant predictor behind
-                            # (5 epochs: no variant beat it) and 225 runs still fit ~20 min on 2 cores
+  epochs: 6
   device: cpu
-  network: {widths: [8, 16], embed_dim: 16, head_hidden: 16}
-  optim: {batch_size: 4, lr: 1.0e-3, weight_decay: 1.0e-2}   # wd paper 1e-4: 1e-2 keeps n240 from overfitting
-                                                            # the background (see above); lr paper 1e-4: 10x so 25 x
-                                                            # 15 steps train (lr 5e-4 did not beat the constant)
-  augment: {weak_shift_px: 2.5, strong_shift_px: 7.5}   # the paper's 10/30 px at 128, scaled to 32
+  init: runs/warm-start-64/pretrain.pt
+  optim: {batch_size: 4, lr: 3.0e-4, actor_lr: 0.0, weight_decay: 1.0e-4}
+  augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}   # the paper's 10/30 px at 128, scaled to 64
+  evaluation:
+    sim: {attempts: 100}        # closed-loop greedy success on held-out online bins, beside heuristic and random
 grid:
   axes:
     seed: [0, 1, 2]
-    train_size: [60]
+    train_size: [250]
   blocks:
     - name: "on"
-      axes: {variant: ["on"], train_size: [60, 240]}
+      axes: {variant: ["on"], train_size: [250, 600]}
     - name: fixmatch
       axes: {variant: [fixmatch], tau: [0.95], topk: [full]}
-    - name: flexmatch
-      axes: {variant: [flexmatch], tau: [0.95], tau_lb: [0.9, 0.7, 0.5], soft: [false, true],
-             contextual: [false, true], topk: [5, 100, full]}
+    - name: flexmatch           # S and C both off or both on
+      axes: {variant: [flexmatch], tau: [0.95], tau_lb: [0.9, 0.5], soft: [false, true], contextual: [false, true],
+             topk: [full]}
+      exclude: [{soft: [true], contextual: [false]}, {soft: [false], contextual: [true]}]
     - name: freematch
-      axes: {variant: [freematch], tau_lb: [0.9, 0.7, 0.5], soft: [false, true],
-             contextual: [false, true], topk: [5, 100, full]}
+      axes: {variant: [freematch], tau_lb: [0.7], soft: [false, true], contextual: [false, true], topk: [full]}
+      exclude: [{soft: [true], contextual: [false]}, {soft: [false], contextual: [true]}]

@@ -15,7 +15,11 @@ evaluation every setting gets, and a list of settings; each setting is either a 
       - {name: warm-start, pretrain: {data: offline64, epochs: 20, network: {...}}}
       - {name: on-warm-n1000, seeds: [0, 1], train: {data: online64, init: warm-start, train_size: 1000}}
 
-A training setting's ``init`` may name a pretraining setting of the study (its checkpoint, seed 0).
+A training setting's ``init`` may name a pretraining setting of the study (its checkpoint, seed 0) or be a
+checkpoint path. A study may have a warm start of its own (``pretrain:``, the
+:class:`~sslbench.runner.warmstart.PretrainSpec` of the Table I and online recipes, made first when missing),
+so that a study shares one warm start with those recipes; a ``checkpoint:`` setting evaluates a checkpoint as
+it is (e.g. that warm start).
 Every run goes to ``RUNS/<setting>/seed<k>/`` (a pretraining's ``checkpoint.pt`` and ``evaluation.json``;
 a training run's usual run directory), so a rerun skips what is done and resumes the rest. The report
 (:func:`study_rows`) is one row per setting: every figure as a mean with its 95% interval over the
@@ -33,6 +37,7 @@ from pydantic import Field, model_validator
 
 from sslbench.config import StrictModel, read_yaml_mapping, validate
 from sslbench.errors import UserError
+from sslbench.runner.warmstart import PretrainSpec
 from sslbench.sim.evaluate import SimEvalConfig
 
 
@@ -78,20 +83,25 @@ class Setting(StrictModel):
                                                "data, or at another resolution); default: the study's")
     pretrain: dict[str, Any] | None = None
     train: dict[str, Any] | None = None
+    checkpoint: str | None = Field(None, description="evaluate this checkpoint as it is (no training)")
 
     @model_validator(mode="after")
     def _one_kind(self) -> "Setting":
-        if (self.pretrain is None) == (self.train is None):
-            raise ValueError(f"setting {self.name!r} needs exactly one of pretrain: or train:")
+        if sum(x is not None for x in (self.pretrain, self.train, self.checkpoint)) != 1:
+            raise ValueError(f"setting {self.name!r} needs exactly one of pretrain:, train: or checkpoint:")
         return self
 
     @property
-    def kind(self) -> Literal["pretrain", "train"]:
+    def kind(self) -> Literal["pretrain", "train", "checkpoint"]:
+        if self.checkpoint is not None:
+            return "checkpoint"
         return "pretrain" if self.pretrain is not None else "train"
 
 
 class Study(StrictModel):
     description: str = ""
+    pretrain: PretrainSpec | None = Field(None, description="a warm start made first when missing (as in the Table I "
+                                          "and online recipes); settings name it by its checkpoint path")
     datasets: dict[str, DatasetEntry]
     evaluation: StudyEvaluation
     settings: list[Setting]
@@ -109,15 +119,28 @@ def load_study(path: str | Path) -> Study:
     for ev in [study.evaluation, *(x.evaluation for x in study.settings if x.evaluation is not None)]:
         if ev.data not in study.datasets:
             raise UserError(f"study {path}: evaluation data {ev.data!r} is not one of datasets")
+    if study.pretrain is not None:
+        from sslbench.runner.warmstart import check_spec
+
+        check_spec(study.pretrain, f"study {path}")
     pretrains = {s.name for s in study.settings if s.kind == "pretrain"}
     for s in study.settings:
+        if s.kind == "checkpoint":
+            continue
         spec = s.pretrain if s.kind == "pretrain" else s.train
         if spec.get("data") not in study.datasets:
             raise UserError(f"study {path}: setting {s.name!r}: data {spec.get('data')!r} is not one of datasets")
-        if s.kind == "train" and spec.get("init") is not None and spec["init"] not in pretrains:
-            raise UserError(f"study {path}: setting {s.name!r}: init {spec['init']!r} is not a pretrain setting")
+        init = spec.get("init") if s.kind == "train" else None
+        if init is not None and init not in pretrains and not _is_path(init):
+            raise UserError(f"study {path}: setting {s.name!r}: init {init!r} is not a pretrain setting "
+                            "(or a checkpoint path ending in .pt)")
         config_of(study, s, s.seeds[0], Path("runs"))  # every typo now, not an hour in
     return study
+
+
+def _is_path(init: str) -> bool:
+    """A training setting's ``init`` that is a checkpoint path rather than a pretraining setting's name."""
+    return init.endswith(".pt")
 
 
 def dataset_path(study: Study, name: str) -> Path:
@@ -139,12 +162,18 @@ def config_of(study: Study, s: Setting, seed: int, runs: Path):
                 "out": str(run_dir(runs, s.name, seed) / "checkpoint.pt"), "seed": seed}
         return validate(PretrainConfig, data, where=where)
     data = {**s.train, "data": str(dataset_path(study, s.train["data"])), "seed": seed}
-    if s.train.get("init") is not None:
-        data["init"] = str(run_dir(runs, s.train["init"], 0) / "checkpoint.pt")
+    init = s.train.get("init")
+    if init is not None:
+        data["init"] = (str(Path(init).expanduser().absolute()) if _is_path(init) and init not in _pretrains(study)
+                        else str(run_dir(runs, init, 0) / "checkpoint.pt"))
     ev = dict(data.get("evaluation") or {})
     ev.setdefault("val_split", None)
     data["evaluation"] = ev
     return validate(TrainConfig, data, where=where)
+
+
+def _pretrains(study: Study) -> set[str]:
+    return {s.name for s in study.settings if s.kind == "pretrain"}
 
 
 def collect_settings(study: Study, name: str, runs: Path) -> dict:
@@ -202,9 +231,12 @@ def evaluation_of(study: Study, s: Setting) -> StudyEvaluation:
 
 def _needs(study: Study, s: Setting) -> set[str]:
     """The settings that must be done (seed 0) before ``s`` runs: its init, and whatever collects its data."""
+    out = {d for d in (dataset_needs(study, evaluation_of(study, s).data),) if d}
+    if s.kind == "checkpoint":
+        return out
     spec = s.pretrain if s.kind == "pretrain" else s.train
-    out = {d for d in (dataset_needs(study, spec["data"]), dataset_needs(study, evaluation_of(study, s).data)) if d}
-    if s.kind == "train" and spec.get("init"):
+    out |= {d for d in (dataset_needs(study, spec["data"]),) if d}
+    if s.kind == "train" and spec.get("init") in _pretrains(study):
         out.add(spec["init"])
     return out
 
@@ -220,6 +252,10 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
     runs = Path(runs)
     todo = [(s, seed) for s in study.settings if only is None or s.name == only for seed in s.seeds
             if not (run_dir(runs, s.name, seed) / "evaluation.json").is_file()]
+    if todo and study.pretrain is not None:
+        from sslbench.runner.warmstart import prepare_checkpoint
+
+        prepare_checkpoint(study.pretrain, progress=progress, log=log)
 
     def done(name: str) -> bool:
         return (run_dir(runs, name, 0) / "evaluation.json").is_file()
@@ -229,7 +265,8 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
         if not wave:
             names = sorted({n for s, _ in todo for n in _needs(study, s) if not done(n)})
             raise UserError(f"study: settings {', '.join(names)} must be run first (try without --only)")
-        for name in dict.fromkeys(d for s, _ in wave for d in (evaluation_of(study, s).data, (s.pretrain or s.train)["data"])):
+        for name in dict.fromkeys(d for s, _ in wave for d in (evaluation_of(study, s).data,
+                                                                (s.pretrain or s.train or {}).get("data")) if d):
             prepare_dataset(study, name, runs, progress, log)
         for s, seed in wave:
             log(f"{s.name} seed {seed}")
@@ -259,6 +296,14 @@ def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool 
     from sslbench.train import checkpoint_eval as ce
 
     out = run_dir(runs, s.name, seed)
+    if s.kind == "checkpoint":
+        path = Path(s.checkpoint).expanduser().absolute()
+        if not path.is_file():
+            raise UserError(f"study setting {s.name!r}: checkpoint {s.checkpoint} does not exist")
+        out.mkdir(parents=True, exist_ok=True)
+        net, ckpt = ce.load(path)
+        return _evaluate(study, s, out, net, ckpt, {"setting": s.name, "kind": s.kind, "seed": seed,
+                                                     "config": {"checkpoint": str(path)}}, runs)
     out.mkdir(parents=True, exist_ok=True)
     cfg = config_of(study, s, seed, runs)
     info: dict[str, Any] = {"setting": s.name, "kind": s.kind, "seed": seed, "config": cfg.model_dump(mode="json")}
@@ -279,6 +324,14 @@ def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool 
             write_json(out / "evaluation.json", {**info, "data": None, "sim": None})
             return info
     net, ckpt = ce.load(out / "checkpoint.pt")
+    return _evaluate(study, s, out, net, ckpt, info, runs)
+
+
+def _evaluate(study: Study, s: Setting, out: Path, net, ckpt, info: dict, runs: Path) -> dict:
+    """The study's evaluation of one network -> ``out/evaluation.json``."""
+    from sslbench.atomic import write_json
+    from sslbench.train import checkpoint_eval as ce
+
     ev = evaluation_of(study, s)
     info["data"] = ce.evaluate_on_data(net, dataset_path(study, ev.data), "eval")
     info["sim"] = ce.evaluate_in_sim(net, ckpt, ev.sim, cache_dir=runs / ".cache") if ev.sim is not None else None

@@ -22,7 +22,11 @@ def test_shipped_recipes_plan_four_variants_by_two_seeds(name, tmp_path):
     assert cells == {("on", None, False, False, None), ("fixmatch", None, False, False, None),
                      ("flexmatch", 0.9, False, False, None), ("flexmatch", 0.9, True, True, None)}
     for s in specs.values():
-        assert s.optim.lr == 1e-5 and s.train_steps_per_attempt == 10 and s.max_attempts_per_bin == 15
+        if name == "online_paper.yaml":  # the paper's online rate, actor and critic
+            assert s.optim.lr == 1e-5 and s.optim.actor_lr is None
+        else:  # the critic learns, the warm start's actor is kept (docs/learning.md)
+            assert s.optim.lr == 1e-4 and s.optim.actor_lr == 0.0
+        assert s.train_steps_per_attempt == 10 and s.max_attempts_per_bin == 15
         assert s.sim.objects == "10-12" and s.sim.scene_set == "online" and s.window == 15
         assert s.replay_capacity == 500
     assert sorted(s.seed for s in specs.values()) == [0, 0, 0, 0, 1, 1, 1, 1]
@@ -52,6 +56,8 @@ def _recipe(tmp_path) -> dict:
     (lambda d: d["grid"]["axes"].update(train_size=[10]), "train_size does not apply"),
     (lambda d: d["online"].update(init="x.pt"), "online.init is set from pretrain.checkpoint"),
     (lambda d: d["online"].update(exploration={"rule": "boltzmann"}), "exploration.rule"),
+    (lambda d: d["grid"]["blocks"][0].update(train={"optim": {"lrr": 1}}), "grid block 'on'.*lrr"),
+    (lambda d: d["grid"]["blocks"][0].update(train={"init": "x.pt"}), "init is set from pretrain.checkpoint"),
 ])
 def test_recipe_errors_are_one_line(tmp_path, edit, message):
     from sslbench.errors import UserError
@@ -73,17 +79,17 @@ def test_online_command_end_to_end_resumes_and_reports(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     data = _recipe(tmp_path)
-    data["pretrain"]["collect"].update(attempts=4, workers=1)
+    data["pretrain"]["collect"].update(attempts=4, workers=1, resolution=16)
     data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
     data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
-    data["online"]["sim"]["objects"] = "4-5"
+    data["online"]["sim"].update(objects="4-5", resolution=16)
     recipe = _write(tmp_path, data)
     runner = CliRunner()
     args = ["online", "--recipe", str(recipe), "--runs-dir", "runs/online", "--workers", "1",
             "--only", "variant=flexmatch,soft=yes,seed=0"]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert (tmp_path / "runs/online-pretrain/pretrain.pt").is_file()
+    assert (tmp_path / data["pretrain"]["checkpoint"]).is_file()
     (run_dir,) = list((tmp_path / "runs/online").iterdir())
     assert (run_dir / "DONE").exists()
     result = json.loads((run_dir / "result.json").read_text())
@@ -97,3 +103,21 @@ def test_online_command_end_to_end_resumes_and_reports(tmp_path, monkeypatch):
     assert rep.exit_code == 0, rep.output
     table = (tmp_path / "report" / "table2.csv").read_text()
     assert "flexmatch" in table
+
+
+def test_a_block_with_its_own_online_settings(tmp_path):
+    """A block's train: is a partial OnlineConfig over online: (another learning rate), named by its block."""
+    from sslbench.online.recipe import load_online_recipe, plan_online
+
+    data = _recipe(tmp_path)
+    block = dict(data["grid"]["blocks"][0], name="on-lr", train={"optim": {"lr": 3.0e-4}})
+    data["grid"]["blocks"].append(block)
+    recipe = load_online_recipe(_write(tmp_path, data))
+    runs, specs, total = plan_online(recipe, "r.yaml", tmp_path, "fp")
+    assert total == len(runs) == 10
+    lr = {r.name: specs[r.run_id].optim.lr for r in runs}
+    ours = [n for n in lr if n.startswith("online-on-lr-")]
+    assert len(ours) == 2 and all(lr[n] == 3.0e-4 for n in ours)
+    base = data["online"]["optim"]["lr"]
+    assert all(v == base for n, v in lr.items() if n not in ours)
+    assert all(specs[r.run_id].optim.batch_size == data["online"]["optim"]["batch_size"] for r in runs)

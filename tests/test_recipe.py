@@ -23,7 +23,7 @@ def minimal(**grid):
     return {"dataset": {"path": "ds", "eval_size": 4, "train_size": 10}, "train": {"epochs": 1}, "grid": grid}
 
 
-@pytest.mark.parametrize("name", ["paper", "quick"])
+@pytest.mark.parametrize("name", ["paper", "table1"])
 def test_shipped_recipes_express_table1_exactly(name):
     recipe = load_recipe(RECIPES / f"{name}.yaml")
     plan = plan_grid(recipe, "r", "runs", "fingerprint")
@@ -47,23 +47,48 @@ def test_shipped_recipes_express_table1_exactly(name):
 
 def test_paper_scale_settings():
     cfg = base_config(load_recipe(RECIPES / "paper.yaml"))
-    assert cfg.epochs == 500 and cfg.optim.batch_size == 4
+    assert cfg.epochs == 500 and cfg.optim.batch_size == 4 and cfg.optim.lr == 1e-4 and cfg.init is None
     recipe = load_recipe(RECIPES / "paper.yaml")
-    assert recipe.dataset.collect["resolution"] == 128 and recipe.dataset.collect["policy"] == "heuristic"
+    # the paper's evaluation data: online scenes, collected by the pretrained ConvSAC
+    assert recipe.dataset.collect["resolution"] == 128 and recipe.dataset.collect["scene_set"] == "online"
+    assert recipe.dataset.collect["policy"] == f"model:{recipe.pretrain.checkpoint}"
     assert (recipe.dataset.train_size, recipe.dataset.eval_size) == (3000, 400)
+    online = yaml.safe_load((RECIPES / "online_paper.yaml").read_text())["pretrain"]
+    assert recipe.pretrain.model_dump(exclude_none=True) == online  # one warm start for both
+
+
+def test_quick_recipe_is_the_findings_cells_from_the_shared_warm_start():
+    recipe = load_recipe(RECIPES / "quick.yaml")
+    plan = plan_grid(recipe, "r", "runs", "fingerprint")
+    assert len(plan.runs) == 27 and plan.blocks == {"on": 6, "fixmatch": 3, "flexmatch": 12, "freematch": 6}
+    cells = {(r.axes["variant"], r.axes.get("tau_lb"), r.axes.get("soft"), r.axes.get("contextual"))
+             for r in plan.runs if r.axes["variant"] in ("flexmatch", "freematch")}
+    assert cells == {("flexmatch", 0.9, False, False), ("flexmatch", 0.9, True, True), ("flexmatch", 0.5, False, False),
+                     ("flexmatch", 0.5, True, True), ("freematch", 0.7, False, False), ("freematch", 0.7, True, True)}
+    assert {r.axes["topk"] for r in plan.runs if r.axes["variant"] != "on"} == {"full"}
+    assert recipe.dataset.collect["policy"] == f"model:{recipe.pretrain.checkpoint}"
+    cfg = base_config(recipe)
+    assert cfg.init == recipe.pretrain.checkpoint and cfg.evaluation.sim is not None
+    # one warm start: the same spec wherever a recipe names its checkpoint
+    for other in ("table1.yaml", "online.yaml"):
+        spec = yaml.safe_load((RECIPES / other).read_text())["pretrain"]
+        assert spec == yaml.safe_load((RECIPES / "quick.yaml").read_text())["pretrain"], other
+    table1 = load_recipe(RECIPES / "table1.yaml")
+    assert table1.dataset == recipe.dataset and table1.train == recipe.train
 
 
 def test_axes_map_onto_train_config_and_every_default_is_resolved():
     recipe = load_recipe(RECIPES / "quick.yaml")
     base = base_config(recipe)
     cfg = apply_point(base, {"variant": "flexmatch", "tau": 0.95, "tau_lb": 0.7, "soft": True, "contextual": True,
-                             "topk": "full", "seed": 2, "train_size": 60})
+                             "topk": "full", "seed": 2, "train_size": 250})
     assert (cfg.ssl.variant, cfg.ssl.tau, cfg.ssl.tau_lb, cfg.ssl.soft, cfg.ssl.contextual) == (
         "flexmatch", 0.95, 0.7, True, True)
-    assert cfg.ssl.topk is None and cfg.seed == 2 and cfg.train_size == 60
+    assert cfg.ssl.topk is None and cfg.seed == 2 and cfg.train_size == 250
     assert apply_point(base, {"topk": 5}).ssl.topk == 5
     dump = cfg.model_dump()
-    assert dump["network"]["widths"] == [8, 16] and "freematch_momentum" in dump["ssl"]  # defaults filled in
+    assert dump["optim"]["actor_lr"] == 0.0 and "freematch_momentum" in dump["ssl"]  # defaults filled in
+    assert cfg.init == recipe.pretrain.checkpoint == "runs/warm-start-64/pretrain.pt"
     assert Path(cfg.data).is_absolute()
 
 
@@ -164,3 +189,44 @@ def test_only_expressions(expr, expected):
 def test_bad_only_expressions(expr, message):
     with pytest.raises(UserError, match=message):
         parse_only(expr)
+
+
+WARM = """
+pretrain:
+  checkpoint: ws/pretrain.pt
+  collect: {out: ws/offline, attempts: 10, scene_set: offline, resolution: 16}
+  train: {epochs: 1}
+dataset: {path: ds, eval_size: 4, collect: {attempts: 20, policy: "model:ws/pretrain.pt"}}
+train: {epochs: 2, init: ws/pretrain.pt}
+grid:
+  axes: {seed: [0], train_size: [8]}
+  blocks:
+    - {name: base, axes: {variant: [on]}}
+    - {name: frozen, axes: {variant: [on]}, train: {optim: {actor_lr: 0.0}}}
+"""
+
+
+def test_block_train_settings_and_a_warm_start(tmp_path):
+    recipe = load_recipe(write(tmp_path, WARM))
+    assert recipe.pretrain.checkpoint == "ws/pretrain.pt" and recipe.pretrain.train == {"epochs": 1}
+    plan = plan_grid(recipe, "r", tmp_path / "runs", "fp")
+    assert len(plan.runs) == 2
+    base, frozen = sorted(plan.runs, key=lambda r: r.block)
+    assert frozen.name.startswith("frozen-") and not base.name.startswith("base-")
+    assert base.config["optim"]["actor_lr"] is None and frozen.config["optim"]["actor_lr"] == 0.0
+    assert base.config["init"] == frozen.config["init"] == "ws/pretrain.pt"
+    assert base.run_id != frozen.run_id
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("train: {epochs: 1}", "train: {epochs: 1, data: x}", "pretrain.train.data is set from pretrain.collect.out"),
+    ("train: {epochs: 1}", "train: {epochs: 1, bogus: 2}", "bogus"),
+    ("collect: {out: ws/offline,", "collect: {", "pretrain.collect needs out"),
+    ("train: {optim: {actor_lr: 0.0}}", "train: {optim: {actor_rate: 0.0}}", "actor_rate"),
+    ("train: {optim: {actor_lr: 0.0}}", "train: {data: elsewhere}", "grid block 'frozen': train.data is set"),
+])
+def test_bad_warm_start_or_block_settings_are_one_line(tmp_path, old, new, message):
+    assert old in WARM
+    with pytest.raises(UserError, match=message) as err:
+        load_recipe(write(tmp_path, WARM.replace(old, new, 1)))
+    assert "\n" not in str(err.value)

@@ -184,3 +184,25 @@ def test_constant_predictor_baselines(data):
     assert rate == pytest.approx(float(((targets - 0.25) ** 2).mean()))
     p = float(targets.mean())
     assert best == pytest.approx(p * (1 - p), abs=1e-6) and best <= rate
+
+
+def test_tensorboard_tracking_gets_each_epoch_and_leaves_the_run_id(data, tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from sslbench.runner.store import run_id
+
+    run = tmp_path / "run"
+    res = train(cfg(data, tracking="tensorboard"), run, progress=False)
+    assert res["status"] == "ok"
+    acc = EventAccumulator(str(run / "tensorboard"))
+    acc.Reload()
+    mse = acc.Scalars("eval_mse")
+    assert [e.step for e in mse] == [1, 2, 3]
+    assert mse[-1].value == pytest.approx(res["eval_mse"], rel=1e-6)
+    assert run_id(cfg(data, tracking="tensorboard"), "fp") == run_id(cfg(data), "fp")
+    # tracking is no change to the run: resuming without it finds the run done
+    assert train(cfg(data), run, progress=False)["eval_mse"] == res["eval_mse"]
+    assert not (tmp_path / "plain").exists()
+    train(cfg(data, epochs=1), tmp_path / "plain", progress=False)
+    assert not (tmp_path / "plain" / "tensorboard").exists()

@@ -59,7 +59,7 @@ def _check_recipe(path: Path) -> None:
     from sslbench.config import read_yaml_mapping  # noqa: PLC0415
 
     data = read_yaml_mapping(path, "recipe", "a mapping of recipe keys")
-    if "online" in data or "pretrain" in data:
+    if "online" in data:  # a Table I recipe may have a pretrain: warm start too
         from sslbench.online.recipe import load_online_recipe  # noqa: PLC0415
 
         load_online_recipe(path)

@@ -65,6 +65,8 @@ def load_online_recipe(path: str | Path) -> OnlineRecipe:
         raise UserError(f"{where}: online.init is set from pretrain.checkpoint; remove it")
     check_spec(recipe.pretrain, where)
     base_config(recipe, where=where)
+    for b in recipe.grid.blocks:
+        base_config(recipe, where=f"{where} grid block {b.name!r}", block=b.name)
     from sslbench.runner.recipe import expand
 
     for p in expand(recipe):  # type: ignore[arg-type]  (expand reads only .grid)
@@ -86,8 +88,16 @@ def checkpoint_path(recipe: OnlineRecipe) -> Path:
     return path_of(recipe.pretrain)
 
 
-def base_config(recipe: OnlineRecipe, where: str = "recipe", device: str | None = None) -> OnlineConfig:
-    data = dict(recipe.online, init=str(checkpoint_path(recipe)))
+def base_config(recipe: OnlineRecipe, where: str = "recipe", device: str | None = None,
+                block: str | None = None) -> OnlineConfig:
+    """The defaults of the recipe's runs, or of one block's: a block's ``train:`` is a partial OnlineConfig
+    merged over the recipe's ``online:`` (e.g. another learning rate)."""
+    from sslbench.runner.recipe import block_train, deep_merge
+
+    over = block_train(recipe, block) if block is not None else {}  # type: ignore[arg-type]
+    if "init" in over:
+        raise UserError(f"{where} grid block {block!r}: init is set from pretrain.checkpoint; remove it")
+    data = dict(deep_merge(dict(recipe.online), over), init=str(checkpoint_path(recipe)))
     if device:
         data["device"] = device
     return validate(OnlineConfig, data, where=f"{where} online")
@@ -121,13 +131,16 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
     from sslbench.runner.worker import git_commit
 
     keep = parse_only(only)
-    base = base_config(recipe, where=f"recipe {recipe_path}", device=device)
+    from sslbench.runner.recipe import block_train
+
     points = expand(recipe)  # type: ignore[arg-type]
+    bases = {b: base_config(recipe, where=f"recipe {recipe_path}", device=device, block=b)
+             for b in dict.fromkeys(p.block for p in points)}
     meta = {"recipe": str(recipe_path), "recipe_hash": recipe_hash(recipe), "dataset_fingerprint": fingerprint,
             "warm_start": str(checkpoint_path(recipe)), "git_commit": git_commit(), "kind": "online"}
     runs, specs = [], {}
     for point in points:
-        cfg = apply_online_point(base, point.values)
+        cfg = apply_online_point(bases[point.block], point.values)
         axes = axes_of(cfg.train_config())
         axes.pop("train_size", None)
         if not keep(axes):
@@ -136,7 +149,8 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
         if rid in specs:
             continue
         specs[rid] = cfg
-        name = f"online-{run_words(point.values)}-{rid}"
+        prefix = f"{point.block}-" if block_train(recipe, point.block) else ""  # type: ignore[arg-type]
+        name = f"online-{prefix}{run_words(point.values)}-{rid}"
         run_dir = Path(runs_dir) / name
         runs.append(PlannedRun(run_id=rid, name=name, block=point.block, axes=axes,
                                config=cfg.model_dump(mode="json"), run_dir=str(run_dir), meta=meta,

@@ -22,7 +22,7 @@ LOCK = ".lock"
 #: The config model a run's ``config`` is validated with, unless its task names another (``config_model``).
 TRAIN_CONFIG = "sslbench.train.config:TrainConfig"
 #: Fields that say how a run is executed, not what it computes: left out of the run id.
-EXECUTION_FIELDS = ("data", "threads")
+EXECUTION_FIELDS = ("data", "threads", "tracking")
 
 
 def run_id(cfg: TrainConfig, dataset_fingerprint: str) -> str:

@@ -99,6 +99,8 @@ class TrainConfig(StrictModel):
     device: str = "cpu"
     threads: int | None = Field(None, ge=1, description="torch intra-op threads; None leaves torch's default")
     init: str | None = Field(None, description="checkpoint to start from (e.g. from pretrain)")
+    tracking: Literal["none", "tensorboard"] = Field("none", description="also send each epoch's metrics line to "
+                                                     "a tracker (sslbench.tracking; not part of the run's identity)")
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)

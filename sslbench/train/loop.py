@@ -36,7 +36,7 @@ from sslbench.train.config import TrainConfig
 CHECKPOINT = "checkpoint.pt"
 METRIC_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseudo_label_fraction")
 # config keys that may change when a run directory is resumed
-RESUMABLE_CHANGES = ("epochs", "device", "threads")
+RESUMABLE_CHANGES = ("epochs", "device", "threads", "tracking")
 # of those, the ones that can change the numbers: recorded in ``resumed_with_changes`` (module docstring)
 NUMERIC_CHANGES = ("device", "threads")
 
@@ -192,6 +192,20 @@ class Run:
     baseline: float
     best_constant: float
     constants: dict
+    tracker: Any = None  # sslbench.tracking.Tracker, opened at the first epoch's end
+
+    def track(self, line: dict, step: int) -> None:
+        """Send a metrics line to the run's tracker (``cfg.tracking``)."""
+        if self.tracker is None:
+            from sslbench.tracking import open_tracker
+
+            self.tracker = open_tracker(self.cfg.tracking, self.out)
+        self.tracker.log_metrics(line, step)
+
+    def close_tracker(self) -> None:
+        if self.tracker is not None:
+            self.tracker.close()
+            self.tracker = None
 
     @property
     def num_samples(self) -> int:
@@ -240,6 +254,7 @@ class Run:
         state["final"] = {}  # figures of an earlier network (a finished run continued with more epochs)
         write_bytes(self.out / CHECKPOINT, _save_bytes(self.payload()))
         write_text(self.out / "metrics.jsonl", "".join(json.dumps(h) + "\n" for h in state["history"]))
+        self.track(line, epoch + 1)
         return None
 
     def final_evaluation(self, outcome: tuple, cache_dir: str | Path | None = None) -> None:
@@ -274,12 +289,16 @@ class Run:
         """Write and return ``result.json`` for the outcome ``("ok",)`` or ``("diverged", epoch, reason)``."""
         res = self.result(*outcome)
         write_json(self.out / "result.json", res)
+        if self.tracker is not None and outcome[0] == "ok":
+            self.track({k: v for k, v in res.items() if k in FINAL_KEYS}, self.state["epoch"])
+        self.close_tracker()
         return res
 
     def fail(self, exc: BaseException) -> dict:
         """Record an exception as a ``failed`` result (the last checkpoint stays for a retry)."""
         res = self.result("failed", reason=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500])
         write_json(self.out / "result.json", res)
+        self.close_tracker()
         return res
 
 

@@ -24,9 +24,9 @@ The choices (:class:`DenseLossConfig`; docs/learning.md measures each one):
   the detached embedding, as the paper's actor reads the critic's pixel embedding).
 - ``soften_px`` grades the 0/1 ground truth by the distance to the nearest ungraspable pixel
   (:func:`soften`): a grasp whose executed point lands a pixel off still holds in the middle of a
-  graspable region, not at its boundary. Trained on 0/1 maps the critic is ~1 all over a graspable region
-  and its argmax falls anywhere in it, the boundary included (towards an edge, or beyond the peel-torque
-  limit of a heavy object).
+  graspable region, not at its boundary. Off by default (0): at 64x64 with a 2 px radius it cut the
+  `seal_broke` failures but made the critic rate the floor next to objects (Q up to 0.78 on online scenes),
+  and closed-loop success fell (docs/learning.md).
 
 No augmentation. The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
 ``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
@@ -58,7 +58,7 @@ class DenseLossConfig(StrictModel):
     actor_loss: Literal["nll", "mse"] = "nll"
     actor_pixels: Literal["upright_objects", "all"] = "upright_objects"
     actor_trains_encoder: bool = False
-    soften_px: float = Field(2.0, ge=0, description="graded targets: Q_gt times min(1, d / soften_px), d the "
+    soften_px: float = Field(0.0, ge=0, description="graded targets: Q_gt times min(1, d / soften_px), d the "
                              "distance in pixels to the nearest ungraspable pixel (0: the 0/1 maps as stored)")
 
 

@@ -1,0 +1,131 @@
+"""sslbench study: a study recipe from nothing to one report row per setting, resumable, with one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from sslbench.cli import app
+from sslbench.errors import UserError
+from sslbench.study import load_study, run_study, study_rows, write_study_report
+
+NET = {"widths": [8, 16], "embed_dim": 8, "head_hidden": 8}
+
+
+def recipe(tmp_path, **changes):
+    doc = {
+        "description": "tiny study",
+        "datasets": {"syn": {"path": str(tmp_path / "syn.zarr"),
+                             "synthetic": {"episodes": 6, "attempts": 4, "resolution": 16, "seed": 0},
+                             "split": {"train": 16, "eval": 8, "negatives": 2}}},
+        "evaluation": {"data": "syn"},
+        "settings": [
+            {"name": "warm", "pretrain": {"data": "syn", "epochs": 2, "network": NET}},
+            {"name": "on-warm", "seeds": [0, 1], "train": {"data": "syn", "init": "warm", "epochs": 2}},
+            {"name": "on-scratch", "train": {"data": "syn", "epochs": 2, "network": NET}},
+        ],
+    }
+    doc.update(changes)
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_study_runs_every_setting_and_reports_one_row_each(tmp_path):
+    study = load_study(recipe(tmp_path))
+    runs = tmp_path / "runs"
+    run_study(study, runs, progress=False, log=lambda m: None)
+    for name, seeds in (("warm", [0]), ("on-warm", [0, 1]), ("on-scratch", [0])):
+        for seed in seeds:
+            ev = json.loads((runs / name / f"seed{seed}" / "evaluation.json").read_text())
+            assert ev["setting"] == name and ev["seed"] == seed and ev["sim"] is None
+            assert ev["data"]["dense_gt_mse"] is not None and ev["data"]["eval_mse_attempts"] is not None
+    # the warm-started runs start from the pretraining's checkpoint
+    cfg = json.loads((runs / "on-warm" / "seed1" / "config.json").read_text())
+    assert cfg["init"] == str(runs / "warm" / "seed0" / "checkpoint.pt") and cfg["seed"] == 1
+    rows = {r["setting"]: r for r in study_rows(study, runs)}
+    assert rows["on-warm"]["seeds_done"] == [0, 1] and rows["on-warm"]["dense_gt_mse"]["n"] == 2
+    assert rows["on-warm"]["dense_gt_mse"]["low"] <= rows["on-warm"]["dense_gt_mse"]["mean"]
+    assert rows["warm"]["dense_gt_mse"]["low"] is None  # one seed: the value alone
+    assert rows["warm"]["sim_success_rate"] is None
+    written = write_study_report(study, runs, tmp_path / "report", "study.yaml")
+    assert [p.name for p in written] == ["report.json", "report.md", "report.csv"]
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "| on-warm | 2 |" in md and "| warm | 1 |" in md
+    # a rerun finds everything done and changes nothing
+    before = (runs / "on-warm" / "seed0" / "evaluation.json").read_bytes()
+    run_study(study, runs, progress=False, log=lambda m: pytest.fail(f"ran again: {m}"))
+    assert (runs / "on-warm" / "seed0" / "evaluation.json").read_bytes() == before
+
+
+def test_only_a_setting_whose_init_is_missing_is_refused(tmp_path):
+    study = load_study(recipe(tmp_path))
+    with pytest.raises(UserError, match="settings warm must be run first"):
+        run_study(study, tmp_path / "runs", only="on-warm", progress=False, log=lambda m: None)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"settings": [{"name": "a", "train": {"data": "syn", "epochs": 2, "nope": 1}}]}, "nope"),
+    ({"settings": [{"name": "a", "train": {"data": "other"}}]}, "data 'other' is not one of datasets"),
+    ({"settings": [{"name": "a", "train": {"data": "syn", "init": "b"}}]}, "init 'b' is not a pretrain setting"),
+    ({"settings": [{"name": "a", "train": {"data": "syn"}}, {"name": "a", "train": {"data": "syn"}}]},
+     "repeated: a"),
+    ({"settings": [{"name": "a"}]}, "exactly one of pretrain:, train: or checkpoint:"),
+    ({"settings": [{"name": "a", "train": {"data": "syn", "init": "w.pt"}, "checkpoint": "w.pt"}]}, "exactly one of"),
+    ({"pretrain": {"checkpoint": "w.pt", "train": {"data": "x"}}}, "pretrain.train.data is set"),
+    ({"evaluation": {"data": "x"}}, "evaluation data 'x' is not one of datasets"),
+])
+def test_bad_study_recipes_are_one_line(tmp_path, change, message):
+    with pytest.raises(UserError, match=message) as err:
+        load_study(recipe(tmp_path, **change))
+    assert "\n" not in str(err.value)
+
+
+def test_cli_reports_and_names_a_bad_only(tmp_path):
+    path = recipe(tmp_path, settings=[{"name": "on", "train": {"data": "syn", "epochs": 1, "network": NET}}])
+    proc = subprocess.run([sys.executable, "-c", "from sslbench.cli import main; main()", "study", str(path),
+                           "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "rep"), "--only", "zzz"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "--only 'zzz' is not a setting" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "rep").exists()
+    r = CliRunner().invoke(app, ["study", str(path), "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "rep" / "report.json").read_text())["rows"][0]["setting"] == "on"
+
+
+def test_a_shared_warm_start_by_path_and_a_checkpoint_setting(tmp_path):
+    """The study's own pretrain: (an existing checkpoint here, so nothing is made), a checkpoint: setting that
+    evaluates it as it is, and a training setting whose init is that checkpoint's path."""
+    first = load_study(recipe(tmp_path))
+    run_study(first, tmp_path / "made", only="warm", progress=False, log=lambda m: None)
+    ckpt = tmp_path / "made" / "warm" / "seed0" / "checkpoint.pt"
+    study = load_study(recipe(tmp_path, pretrain={"checkpoint": str(ckpt)}, settings=[
+        {"name": "warm-start", "checkpoint": str(ckpt)},
+        {"name": "on-warm", "train": {"data": "syn", "init": str(ckpt), "epochs": 1}},
+    ]))
+    runs = tmp_path / "runs"
+    run_study(study, runs, progress=False, log=lambda m: None)
+    ev = json.loads((runs / "warm-start" / "seed0" / "evaluation.json").read_text())
+    assert ev["kind"] == "checkpoint" and ev["config"] == {"checkpoint": str(ckpt)}
+    made = json.loads((tmp_path / "made" / "warm" / "seed0" / "evaluation.json").read_text())
+    assert ev["data"]["dense_gt_mse"] == made["data"]["dense_gt_mse"]  # the same network, evaluated alike
+    assert json.loads((runs / "on-warm" / "seed0" / "config.json").read_text())["init"] == str(ckpt)
+    missing = load_study(recipe(tmp_path, settings=[{"name": "gone", "checkpoint": str(tmp_path / "no.pt")}]))
+    with pytest.raises(UserError, match="checkpoint .*no.pt does not exist"):
+        run_study(missing, tmp_path / "runs2", progress=False, log=lambda m: None)
+
+
+def test_shipped_learning_study_loads_and_shares_the_warm_start():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "recipes"
+    study = load_study(root / "learning.yaml")
+    assert study.pretrain.model_dump(exclude_none=True) == yaml.safe_load((root / "quick.yaml").read_text())["pretrain"]
+    kinds = {s.name: s.kind for s in study.settings}
+    assert kinds["warm-start"] == "checkpoint" and kinds["on-scratch-n600"] == "train"
+    assert study.evaluation.sim is not None and study.evaluation.sim.attempts == 200
