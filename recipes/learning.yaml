@@ -1,7 +1,7 @@
 # The learning study behind recipes/quick.yaml and recipes/online.yaml: does ConvSAC learn, and from what?
 # Every setting is scored on the same held-out grasps (MSE with the constant predictor beside it, dense ground
 # truth with a constant map's) and in closed loop on the same 200 held-out online attempts (beside the heuristic
-# and random policies). ~15 min on 2 cores after the shared warm start (made first when missing):
+# and random policies). ~10 min on 2 cores after the shared warm start (made first when missing):
 #   sslbench study recipes/learning.yaml --runs-dir runs/learning --out reports/learning --workers 2
 description: "Learning study: warm start, sparse training from scratch, fine-tuning both heads or the critic alone (64x64)"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
@@ -46,7 +46,7 @@ settings:
     checkpoint: runs/warm-start-64/pretrain.pt
   - name: on-scratch-n600
     note: "sparse ON from scratch, 600 grasps, 20 epochs at lr 1e-3 (the warm start's network)"
-    seeds: [0, 1]
+    seeds: [0]
     train: {data: online64, epochs: 20,
             network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true},
             optim: {lr: 1.0e-3}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}

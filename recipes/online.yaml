@@ -1,11 +1,11 @@
 # Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (<= 60 min from
-# nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 36 bins per run,
+# nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 30 bins per run,
 # 4 variants x 2 seeds = 8 runs, from the warm start that recipes/quick.yaml and recipes/table1.yaml share.
 #   sslbench online --recipe recipes/online.yaml --runs-dir runs/online --workers 2 --report reports/online
 # Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
 # recipe's success fell in every run (the sparse actor loss moved the actor off the seal cone); here the actor
 # stays the warm start's (actor_lr 0) and the critic learns at 1e-4, the replay holds the latest 500 attempts.
-description: "Table II (quick): online learning in simulation, 64x64, 36 bins of 10-12 objects, 2 seeds, from the shared warm start"
+description: "Table II (quick): online learning in simulation, 64x64, 30 bins of 10-12 objects, 2 seeds, from the shared warm start"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -25,7 +25,7 @@ pretrain:                       # the shared warm start (identical in quick, tab
     network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
     optim: {lr: 1.0e-3}
 online:                         # sslbench.online.OnlineConfig: the defaults of every run
-  bins: 36
+  bins: 30
   max_attempts_per_bin: 15      # an episode ends when the bin is clear or after 15 attempts
   train_steps_per_attempt: 10   # the paper's 10:1 asynchronous ratio, interleaved
   replay_capacity: 500

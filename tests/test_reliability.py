@@ -363,6 +363,38 @@ def test_disk_full_while_ingesting_is_one_line_and_keeps_what_was_committed(tmp_
     validate_store(out)
 
 
+def test_disk_full_while_collecting_is_one_line_and_keeps_what_was_committed(tmp_path, cli, monkeypatch):
+    """`collect` (one worker: the simulator and the store in this process) meets a full disk mid-episode:
+    one line, exit 2, every episode committed before stays as it was."""
+    import errno
+
+    from sslbench.dataset import zarrio
+
+    out = tmp_path / "c.zarr"
+    args = ["collect", "--out", str(out), "--scene-set", "offline", "--objects", "2", "--resolution", "16",
+            "--camera", "64x48", "--workers", "1", "--seed", "3"]
+    code, _, err = cli(*args, "--attempts", "2")
+    assert code == 0, err
+    committed = DatasetStore.open(out).fingerprint()
+    real = zarrio._write_atomic
+    calls = {"n": 0}
+
+    def full(path, data, exclusive=False):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, data, exclusive)
+
+    monkeypatch.setattr(zarrio, "_write_atomic", full)
+    code, _, err = cli(*args, "--attempts", "6")
+    monkeypatch.undo()
+    assert calls["n"] > 3  # the full disk was met
+    assert code == 2 and "no space left on the device" in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+    assert DatasetStore.open(out).fingerprint() == committed
+    validate_store(out)
+
+
 # ------------------------------------------------------------------------------- the table
 
 def _files(root: Path) -> dict:

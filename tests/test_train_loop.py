@@ -206,3 +206,16 @@ def test_tensorboard_tracking_gets_each_epoch_and_leaves_the_run_id(data, tmp_pa
     assert not (tmp_path / "plain").exists()
     train(cfg(data, epochs=1), tmp_path / "plain", progress=False)
     assert not (tmp_path / "plain" / "tensorboard").exists()
+
+
+def test_cpu_training_flushes_denormals():
+    """resolve_device('cpu') turns on flush-to-zero: long runs grew denormal weights and Adam moments that made
+    each CPU step 10x slower (docs/learning.md)."""
+    from sslbench.train.loop import resolve_device
+
+    tiny = torch.tensor([1e-39], dtype=torch.float32)  # a denormal float32
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU has no flush-to-zero mode")
+    assert (tiny * 1.0).item() > 0.0  # kept while the mode is off
+    resolve_device("cpu")
+    assert (tiny * 1.0).item() == 0.0 and (torch.tensor([1e-30]) * 1.0).item() == pytest.approx(1e-30)

@@ -55,7 +55,22 @@ def resolve_device(name: str) -> torch.device:
         raise UserError(f"device {name!r} requested but CUDA is not available here")
     if device.type not in ("cpu", "cuda"):
         raise UserError(f"unsupported device {name!r}; use cpu or cuda[:N]")
+    if device.type == "cpu":
+        flush_denormals()
     return device
+
+
+def flush_denormals() -> None:
+    """Flush denormal floats (magnitude below 1.2e-38) to zero in CPU arithmetic (``torch.set_flush_denormal``,
+    the CPU's FTZ/DAZ mode; a no-op where the CPU lacks it). Every training path calls it through
+    :func:`resolve_device`.
+
+    Why: denormals make CPU floating point 10-100x slower, and long runs make them. Weights of channels that
+    no longer get a gradient shrink towards 0 under weight decay, and Adam's first moment of a zero gradient
+    shrinks by beta1 = 0.9 a step. After ~1,300 online steps at 64x64 the conv weights and Adam moments held
+    thousands of denormals and an online attempt (10 steps) took 7 s instead of 0.65 s, growing with every
+    bin. Flushing changes only values below 1.2e-38; a seed still gives the same numbers."""
+    torch.set_flush_denormal(True)
 
 
 def _finite_or_none(x: float | None) -> float | None:
