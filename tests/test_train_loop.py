@@ -213,9 +213,9 @@ def test_cpu_training_flushes_denormals():
     each CPU step 10x slower (docs/learning.md)."""
     from sslbench.train.loop import resolve_device
 
-    tiny = torch.tensor([1e-39], dtype=torch.float32)  # a denormal float32
-    if not torch.set_flush_denormal(False):
+    if not torch.set_flush_denormal(False):  # off (earlier tests in this process turned it on)
         pytest.skip("this CPU has no flush-to-zero mode")
+    tiny = torch.tensor([1e-39], dtype=torch.float32)  # a denormal float32, made while the mode is off
     assert (tiny * 1.0).item() > 0.0  # kept while the mode is off
     resolve_device("cpu")
     assert (tiny * 1.0).item() == 0.0 and (torch.tensor([1e-30]) * 1.0).item() == pytest.approx(1e-30)
