@@ -337,25 +337,31 @@ def test_leftovers_of_killed_imports_and_exports_are_removed(data, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["x.h5", "back", live.name])
 
 
-def test_disk_full_while_ingesting_is_one_line_and_keeps_what_was_committed(tmp_path, cli, monkeypatch):
+def _disk_full_after(monkeypatch, writes: int) -> dict:
+    """Make every store write after the first ``writes`` fail with ENOSPC; returns the write counter."""
     import errno
 
     from sslbench.dataset import zarrio
 
-    out = tmp_path / "s.zarr"
-    code, _, _ = cli("ingest", str(SAMPLE_LOGS / "episode_00000.mcap"), "--out", str(out), "--resolution", "16")
-    assert code == 0
-    committed = DatasetStore.open(out).fingerprint()
     real = zarrio._write_atomic
     calls = {"n": 0}
 
     def full(path, data, exclusive=False):
         calls["n"] += 1
-        if calls["n"] > 5:
+        if calls["n"] > writes:
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         real(path, data, exclusive)
 
     monkeypatch.setattr(zarrio, "_write_atomic", full)
+    return calls
+
+
+def test_disk_full_while_ingesting_is_one_line_and_keeps_what_was_committed(tmp_path, cli, monkeypatch):
+    out = tmp_path / "s.zarr"
+    code, _, _ = cli("ingest", str(SAMPLE_LOGS / "episode_00000.mcap"), "--out", str(out), "--resolution", "16")
+    assert code == 0
+    committed = DatasetStore.open(out).fingerprint()
+    _disk_full_after(monkeypatch, 5)
     code, _, err = cli("ingest", str(SAMPLE_LOGS / "episode_00001.mcap"), "--out", str(out), "--resolution", "16")
     monkeypatch.undo()
     assert code == 2 and "no space left on the device" in err and len(err.strip().splitlines()) == 1
@@ -366,26 +372,13 @@ def test_disk_full_while_ingesting_is_one_line_and_keeps_what_was_committed(tmp_
 def test_disk_full_while_collecting_is_one_line_and_keeps_what_was_committed(tmp_path, cli, monkeypatch):
     """`collect` (one worker: the simulator and the store in this process) meets a full disk mid-episode:
     one line, exit 2, every episode committed before stays as it was."""
-    import errno
-
-    from sslbench.dataset import zarrio
-
     out = tmp_path / "c.zarr"
     args = ["collect", "--out", str(out), "--scene-set", "offline", "--objects", "2", "--resolution", "16",
             "--camera", "64x48", "--workers", "1", "--seed", "3"]
     code, _, err = cli(*args, "--attempts", "2")
     assert code == 0, err
     committed = DatasetStore.open(out).fingerprint()
-    real = zarrio._write_atomic
-    calls = {"n": 0}
-
-    def full(path, data, exclusive=False):
-        calls["n"] += 1
-        if calls["n"] > 3:
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        real(path, data, exclusive)
-
-    monkeypatch.setattr(zarrio, "_write_atomic", full)
+    calls = _disk_full_after(monkeypatch, 3)
     code, _, err = cli(*args, "--attempts", "6")
     monkeypatch.undo()
     assert calls["n"] > 3  # the full disk was met
