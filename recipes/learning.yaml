@@ -1,9 +1,9 @@
 # The learning study behind recipes/quick.yaml and recipes/online.yaml: does ConvSAC learn, and from what?
 # Every setting is scored on the same held-out grasps (MSE with the constant predictor beside it, dense ground
 # truth with a constant map's) and in closed loop on the same 200 held-out online attempts (beside the heuristic
-# and random policies). ~10 min on 2 cores after the shared warm start (made first when missing):
+# and random policies). ~20 min on 2 cores after the shared warm start (made first when missing):
 #   sslbench study recipes/learning.yaml --runs-dir runs/learning --out reports/learning --workers 2
-description: "Learning study: warm start, sparse training from scratch, fine-tuning both heads or the critic alone (64x64)"
+description: "Learning study: known-answer checks, the warm start and a narrower one, sparse training from scratch, fine-tuning both heads or the critic alone at 60-1000 grasps (64x64)"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -25,38 +25,75 @@ pretrain:                       # the shared warm start (identical in quick, tab
 datasets:
   online64:                     # like recipes/quick.yaml's data, another scene seed
     path: datasets/learning64
-    collect: {attempts: 780, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
+    collect: {attempts: 1140, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.1, resolution: 64, seed: 7, workers: 2, ground_truth: true}
-    split: {train: 600, eval: 140, negatives: 4}
+    split: {train: 1000, eval: 140, negatives: 4}
+  offline64:                    # the warm start's own pretraining data (made with it)
+    path: runs/warm-start-64/offline
   synthetic:                    # boxes whose reward is a known function of the state (sslbench.dataset.synthetic)
     path: datasets/learning-synthetic
-    synthetic: {episodes: 60, attempts: 10, resolution: 32, seed: 0}
-    split: {train: 500, eval: 100, negatives: 4}
+    synthetic: {episodes: 600, attempts: 5, resolution: 32, seed: 0}
+    split: {train: 2500, eval: 500, negatives: 4}
 evaluation:
   data: online64
   sim: {attempts: 200}
 settings:
-  - name: known-answer
-    note: "sparse ON from scratch on synthetic data with a known answer: the training loop can learn"
+  # known answers: can each stage learn a map that is a known function of the state? (600 synthetic scenes)
+  - name: known-answer-dense
+    note: "dense pretraining on synthetic ground truth: error away from the label's edges near zero"
     evaluation: {data: synthetic}
-    train: {data: synthetic, epochs: 20, network: {widths: [8, 16], embed_dim: 16, head_hidden: 16},
+    pretrain: {data: synthetic, split: train, epochs: 12, threads: 1,
+               network: {widths: [16, 32], embed_dim: 16, head_hidden: 16, state_skip: true},
+               optim: {lr: 1.0e-3}, loss: {cone_deg: 20.0}}   # the synthetic cup's seal angle
+  - name: known-answer-sparse-n500
+    note: "sparse ON from scratch on 500 synthetic grasps, 5,000 steps"
+    evaluation: {data: synthetic}
+    train: {data: synthetic, train_size: 500, epochs: 40, network: {widths: [8, 16], embed_dim: 16, head_hidden: 16},
             optim: {lr: 1.0e-3}, augment: {weak_shift_px: 1.0, strong_shift_px: 3.0}}
+  - name: known-answer-sparse-n2500
+    note: "sparse ON from scratch on 2,500 synthetic grasps, 5,000 steps: more data, not more steps"
+    evaluation: {data: synthetic}
+    train: {data: synthetic, train_size: 2500, epochs: 8, network: {widths: [8, 16], embed_dim: 16, head_hidden: 16},
+            optim: {lr: 1.0e-3}, augment: {weak_shift_px: 1.0, strong_shift_px: 3.0}}
+  # the warm start, and one at half the width
   - name: warm-start
     note: "the shared warm start (dense ground-truth pretraining on offline scenes), as it is"
     checkpoint: runs/warm-start-64/pretrain.pt
+  - name: warm-start-narrow
+    note: "the warm start's pretraining at half the width (widths 8/16/32, embedding and heads 16)"
+    pretrain: {data: offline64, epochs: 20, threads: 1,
+               network: {widths: [8, 16, 32], embed_dim: 16, head_hidden: 16, state_skip: true},
+               optim: {lr: 1.0e-3}}
+  # sparse rewards on online grasps the warm start collected
   - name: on-scratch-n600
     note: "sparse ON from scratch, 600 grasps, 20 epochs at lr 1e-3 (the warm start's network)"
     seeds: [0]
-    train: {data: online64, epochs: 20,
+    train: {data: online64, train_size: 600, epochs: 20,
             network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true},
             optim: {lr: 1.0e-3}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
   - name: on-warm-n600-both-heads
     note: "fine-tuned from the warm start, actor and critic at lr 3e-4, 6 epochs"
     seeds: [0, 1]
-    train: {data: online64, init: runs/warm-start-64/pretrain.pt, epochs: 6, optim: {lr: 3.0e-4},
+    train: {data: online64, train_size: 600, init: runs/warm-start-64/pretrain.pt, epochs: 6, optim: {lr: 3.0e-4},
             augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
-  - name: on-warm-n600-critic
-    note: "fine-tuned from the warm start, critic at lr 3e-4, the actor kept (recipes/quick.yaml's setting)"
+  # the critic alone (recipes/quick.yaml's setting) at four train sizes, 6 epochs each
+  - name: on-warm-critic-n60
+    note: "fine-tuned from the warm start, critic at lr 3e-4, the actor kept; 60 grasps"
     seeds: [0, 1]
-    train: {data: online64, init: runs/warm-start-64/pretrain.pt, epochs: 6, optim: {lr: 3.0e-4, actor_lr: 0.0},
-            augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+    train: {data: online64, train_size: 60, init: runs/warm-start-64/pretrain.pt, epochs: 6,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+  - name: on-warm-critic-n240
+    note: "as n60, 240 grasps"
+    seeds: [0, 1]
+    train: {data: online64, train_size: 240, init: runs/warm-start-64/pretrain.pt, epochs: 6,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+  - name: on-warm-critic-n600
+    note: "as n60, 600 grasps"
+    seeds: [0, 1]
+    train: {data: online64, train_size: 600, init: runs/warm-start-64/pretrain.pt, epochs: 6,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+  - name: on-warm-critic-n1000
+    note: "as n60, 1000 grasps"
+    seeds: [0, 1]
+    train: {data: online64, train_size: 1000, init: runs/warm-start-64/pretrain.pt, epochs: 6,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}

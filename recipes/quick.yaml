@@ -3,9 +3,11 @@
 # and recipes/table1.yaml), it collects 780 grasps on online scenes (10-12 everyday objects) as the paper
 # collects its 900, and every run is fine-tuned from it on the sparse 0/1 rewards.
 #   sslbench ablate --grid recipes/quick.yaml --workers 2 --report reports/quick
-# The 9 cells (27 runs) are those the paper's three findings compare (ON at two sizes, FixMatch, FlexMatch tau_lb 0.9 and
-# 0.5 with and without soft weighting + contextual curriculum, FreeMatch tau_lb 0.7 both ways; all Full), 3
-# seeds; recipes/table1.yaml is all 75 cells at this scale.
+# The 9 cells (45 runs) are those the paper's three findings compare (ON at two sizes, FixMatch, FlexMatch tau_lb 0.9 and
+# 0.5 with and without soft weighting + contextual curriculum, FreeMatch tau_lb 0.7 both ways; all Full), 5
+# seeds paired by seed; recipes/table1.yaml is all 75 cells at this scale.
+# - sizes 100 and 600: the paper's 500 and 3000 (1:6) scaled to this dataset; at 250 vs 600 (1:2.4) ON's
+#   difference was 0.89x with a CI reaching 1.01x over 3 seeds.
 #
 # Why these settings (numbers in docs/learning.md):
 # - 64x64, not 32x32: at 32 px an object is a few pixels and even the analytic heuristic succeeds on 38-45% of
@@ -15,9 +17,9 @@
 # - actor_lr 0: the sparse actor loss (one action per image, at a pixel the critic chose) moved the warm
 #   start's actor off the seal cone (out-of-cone actions 5% -> 34-60%, closed-loop success 0.565 -> 0.33-0.45);
 #   with the actor kept, the critic learns from the rewards and the pseudo-labels (the paper's SSL target is Q).
-# - critic lr 3e-4 and 6 epochs (~380 steps at n250): the paper's 1e-4 x 500 epochs does not fit; 6 epochs
-#   halve the warm start's eval MSE (0.070 -> 0.037 at n250, seed 0).
-description: "Table I findings (quick): 64x64 online heightmaps collected by the warm start, fine-tuned from it; ON 250/600, SSL on 250, 3 seeds"
+# - critic lr 3e-4 and 6 epochs (150 steps at n100, 900 at n600): the paper's 1e-4 x 500 epochs does not fit;
+#   6 epochs halve the warm start's eval MSE (0.070 -> 0.037 at n250, seed 0).
+description: "Table I findings (quick): 64x64 online heightmaps collected by the warm start, fine-tuned from it; ON 100/600, SSL on 100, 5 seeds"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -63,11 +65,11 @@ train:
     sim: {attempts: 100}        # closed-loop greedy success on held-out online bins, beside heuristic and random
 grid:
   axes:
-    seed: [0, 1, 2]
-    train_size: [250]
+    seed: [0, 1, 2, 3, 4]
+    train_size: [100]
   blocks:
     - name: "on"
-      axes: {variant: ["on"], train_size: [250, 600]}
+      axes: {variant: ["on"], train_size: [100, 600]}
     - name: fixmatch
       axes: {variant: [fixmatch], tau: [0.95], topk: [full]}
     - name: flexmatch           # S and C both off or both on

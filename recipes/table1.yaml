@@ -1,11 +1,11 @@
 # Table I's whole grid (75 configurations x 3 seeds = 225 runs) at recipes/quick.yaml's scale and on its data
-# (the same warm start, dataset and training settings; see that file for why). The quick recipe runs 8 of
+# (the same warm start, dataset and training settings; see that file for why). The quick recipe runs 9 of
 # these cells; this one is for an afternoon on a laptop or minutes on a cluster:
 #   sslbench ablate --grid recipes/table1.yaml --workers 2 --report reports/table1
 #   sslbench ablate --grid recipes/table1.yaml --engine packed --pack 16 --report reports/table1
-# Expected on 2 cores (from the quick recipe's runs: ~45 s an ON run, ~75 s an SSL run, each with its
-# 100-attempt closed-loop evaluation): ~225 x 75 s / 2 = ~2.3 h.
-description: "Table I (laptop scale): all 75 cells on 64x64 online heightmaps collected by the warm start, fine-tuned from it; ON 250/600, SSL on 250, 3 seeds"
+# Expected on 2 cores (estimated from the quick recipe's runs: ~35 s an SSL run at n100, ~65 s an ON run at
+# n600, each with its 100-attempt closed-loop evaluation): ~225 x 35 s / 2 = ~1.1 h.
+description: "Table I (laptop scale): all 75 cells on 64x64 online heightmaps collected by the warm start, fine-tuned from it; ON 100/600, SSL on 100, 3 seeds"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -52,10 +52,10 @@ train:
 grid:
   axes:
     seed: [0, 1, 2]
-    train_size: [250]
+    train_size: [100]
   blocks:
     - name: "on"
-      axes: {variant: ["on"], train_size: [250, 600]}
+      axes: {variant: ["on"], train_size: [100, 600]}
     - name: fixmatch
       axes: {variant: [fixmatch], tau: [0.95], topk: [full]}
     - name: flexmatch

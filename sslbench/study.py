@@ -346,6 +346,8 @@ FIGURES = (
     ("eval_mse_attempts", ("data", "eval_mse_attempts"), "constant_mse_attempts", ("data", "constant_mse_attempts")),
     ("eval_mse_negatives", ("data", "eval_mse_negatives"), "constant_mse_negatives", ("data", "constant_mse_negatives")),
     ("dense_gt_mse", ("data", "dense_gt_mse"), "dense_gt_constant_mse", ("data", "dense_gt_constant_mse")),
+    ("dense_gt_mse_interior", ("data", "dense_gt_mse_interior"), "dense_gt_interior_constant_mse",
+     ("data", "dense_gt_interior_constant_mse")),
     ("dense_gt_mse_policy", ("data", "dense_gt_mse_policy"), "dense_gt_constant_mse_policy",
      ("data", "dense_gt_constant_mse_policy")),
     ("actor_outside_cone", ("data", "actor_outside_cone"), "input_normals_outside_cone",
@@ -403,6 +405,7 @@ def _cell(v, scale: float = 1.0, digits: int = 3) -> str:
 def rows_markdown(rows: list[dict]) -> str:
     cols = [("setting", None), ("seeds", None), ("attempts MSE / const", ("eval_mse_attempts", "constant_mse_attempts")),
             ("dense GT MSE / const", ("dense_gt_mse", "dense_gt_constant_mse")),
+            ("away from label edges / const", ("dense_gt_mse_interior", "dense_gt_interior_constant_mse")),
             ("dense at pi / const", ("dense_gt_mse_policy", "dense_gt_constant_mse_policy")),
             ("actor outside cone (input normals)", ("actor_outside_cone", "input_normals_outside_cone")),
             ("argmax graspable", ("argmax_graspable", None)),

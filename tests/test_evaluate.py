@@ -72,6 +72,39 @@ def test_dense_gt_metrics_of_a_constant_critic_and_a_vertical_actor(gt_data):
     assert m["dense_gt_mse_policy"] == pytest.approx(float(((mean - gq_pi) ** 2).mean()), rel=1e-4)
 
 
+def test_dense_gt_interior_and_boundary_split(gt_data):
+    """A critic that equals the ground truth except at label-boundary pixels has zero interior error and
+    the whole of its error at the boundary; the interior constant is the maps' variance there."""
+    import torch.nn.functional as F
+
+    ev = load_split(gt_data, "eval")
+    gq = ev.gt_q.clamp(0, 1)
+    g4 = gq[:, None]
+    boundary = (F.max_pool2d(g4, 3, 1, 1) != -F.max_pool2d(-g4, 3, 1, 1))[:, 0]
+    assert boundary.any() and (~boundary).any()
+
+    class Oracle(torch.nn.Module):  # Q = gt_q, flipped at boundary pixels; pi = straight down
+        cfg = TINY
+
+        def encode(self, s):
+            return s
+
+        def deterministic(self, emb):
+            return torch.zeros(emb.shape[0], 3, *emb.shape[2:])
+
+        def critic(self, emb, a):
+            idx = [i for i in range(ev.states.shape[0]) if torch.equal(ev.states[i], emb[0])][0]
+            g, b = gq[idx:idx + emb.shape[0]], boundary[idx:idx + emb.shape[0]]
+            return torch.where(b, 1.0 - g, g)
+
+    m = dense_gt_metrics(Oracle(), ev, "cpu", batch_size=len(gq))
+    assert m["dense_gt_mse_interior"] == pytest.approx(0.0, abs=1e-9)
+    assert m["dense_gt_boundary_share"] == pytest.approx(1.0)
+    assert m["dense_gt_mse"] == pytest.approx(float(boundary.float().mean()), rel=1e-5)
+    inner = gq[~boundary]
+    assert m["dense_gt_interior_constant_mse"] == pytest.approx(float(inner.var(unbiased=False)), rel=1e-4)
+
+
 def test_dense_gt_absent_without_ground_truth(tmp_path):
     ds = tmp_path / "plain.zarr"
     make_synthetic_dataset(ds, episodes=3, attempts_per_episode=3, resolution=16, seed=0)

@@ -60,7 +60,11 @@ def test_paper_scale_settings():
 def test_quick_recipe_is_the_findings_cells_from_the_shared_warm_start():
     recipe = load_recipe(RECIPES / "quick.yaml")
     plan = plan_grid(recipe, "r", "runs", "fingerprint")
-    assert len(plan.runs) == 27 and plan.blocks == {"on": 6, "fixmatch": 3, "flexmatch": 12, "freematch": 6}
+    assert len(plan.runs) == 45 and plan.blocks == {"on": 10, "fixmatch": 5, "flexmatch": 20, "freematch": 10}
+    # the paper's 500 vs 3000 (1:6) at this dataset's scale, SSL at the small size, paired by seed
+    assert {r.axes["train_size"] for r in plan.runs if r.axes["variant"] == "on"} == {100, 600}
+    assert {r.axes["train_size"] for r in plan.runs if r.axes["variant"] != "on"} == {100}
+    assert {r.axes["seed"] for r in plan.runs} == {0, 1, 2, 3, 4}
     cells = {(r.axes["variant"], r.axes.get("tau_lb"), r.axes.get("soft"), r.axes.get("contextual"))
              for r in plan.runs if r.axes["variant"] in ("flexmatch", "freematch")}
     assert cells == {("flexmatch", 0.9, False, False), ("flexmatch", 0.9, True, True), ("flexmatch", 0.5, False, False),

@@ -84,6 +84,38 @@ def test_ground_truth_maps_and_agreement_with_simulated_attempts():
         cell.close()
 
 
+def test_ground_truth_margin_keeps_only_pixels_whose_tilted_approaches_seal():
+    from sslbench.sim.groundtruth import ground_truth_maps, seals_with_margin
+
+    rng = np.random.default_rng(5)
+    cell = cell_mod.make_cell()
+    try:
+        cell_mod.drop_objects(cell, cell_mod.sample_scene("online", (8, 8), rng), rng)
+        bounds, res, cfg = cell_mod.bin_bounds(), 48, SuctionConfig()
+        ps = cell_mod.pixel_size(res)
+        q0, a0 = ground_truth_maps(cell, bounds, ps, (res, res), cfg)
+        q10, a10 = ground_truth_maps(cell, bounds, ps, (res, res), cfg, margin_deg=10.0)
+        np.testing.assert_array_equal(a0, a10)  # the action map is the head-on approach either way
+        assert np.all(q10 <= q0) and q10.sum() < q0.sum()  # a subset, and curved patches drop out
+        # a head-on approach to the middle of a flat patch seals tilted by 10 degrees; past the cone it cannot
+        from sslbench.sim.groundtruth import top_surface
+
+        surf = top_surface(cell, bounds, ps, (res, res))
+        kept = np.flatnonzero(q10.reshape(-1) > 0.5)
+        pts, acts = surf.point.reshape(-1, 3)[kept], a10.reshape(-1, 3)[kept]
+        assert seals_with_margin(cell, pts, acts, cfg, 10.0).all()
+        assert not seals_with_margin(cell, pts, acts, cfg, cfg.max_angle_deg + 5.0).any()
+    finally:
+        cell.close()
+
+
+def test_gt_margin_is_part_of_the_data_settings_only_when_set(tmp_path):
+    assert "gt_margin_deg" not in _small(tmp_path, "a").data_settings()  # older collections still resume
+    assert _small(tmp_path, "b", gt_margin_deg=8.0).data_settings()["gt_margin_deg"] == 8.0
+    with pytest.raises(ValueError):
+        _small(tmp_path, "c", gt_margin_deg=-1.0)
+
+
 def _rows(path):
     from sslbench.dataset import DatasetStore
 

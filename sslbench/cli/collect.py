@@ -27,6 +27,9 @@ def collect(
     noise: bool = typer.Option(False, "--noise", help="Depth noise and missing depth, like a stereo camera."),
     ground_truth: bool = typer.Option(None, "--gt/--no-gt",
                                       help="Store approximate ground-truth Q/action maps (default: offline only)."),
+    gt_margin: float = typer.Option(0.0, "--gt-margin-deg",
+                                    help="Ground truth calls a pixel graspable only if approaches tilted this many "
+                                         "degrees (roll, pitch, each way) seal too."),
     robot: str = typer.Option("floating", "--robot",
                               help="floating: a free suction cup; panda: a Franka Panda beside the bin must reach "
                                    "each grasp by IK first (unreachable grasps are failures)."),
@@ -54,7 +57,7 @@ def collect(
     cfg = validate(CollectConfig, {"out": out, "attempts": attempts, "scene_set": scene_set, "objects": objects,
                                    "policy": policy, "epsilon": epsilon, "resolution": resolution, "seed": seed,
                                    "workers": workers, "logs": logs, "noise": noise, "ground_truth": ground_truth,
-                                   "camera_width": cam_w, "camera_height": cam_h, "robot": robot},
+                                   "gt_margin_deg": gt_margin, "camera_width": cam_w, "camera_height": cam_h, "robot": robot},
                    where="collect")
     console = results()
     try:

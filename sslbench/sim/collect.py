@@ -53,6 +53,7 @@ class CollectConfig(StrictModel):
     camera_width: int = Field(default=320, ge=32, le=1280)
     camera_height: int = Field(default=240, ge=24, le=960)
     ground_truth: bool | None = None  # None: for offline scenes only
+    gt_margin_deg: float = Field(default=0.0, ge=0.0, le=20.0)  # ground truth: tilted approaches must seal too
     cell_name: str = "sim-cell"
     robot: Literal["floating", "panda"] = "floating"  # panda: a Franka Panda must reach each grasp (sim/panda.py)
 
@@ -85,8 +86,10 @@ class CollectConfig(StrictModel):
 
     def data_settings(self) -> dict:
         """The settings that determine the data (compared on resume). ``robot`` is left out when it is
-        "floating", so the settings of collections made before it existed are unchanged."""
-        exclude = {"out", "attempts", "workers", "logs"} | ({"robot"} if self.robot == "floating" else set())
+        "floating" and ``gt_margin_deg`` when it is 0, so the settings of collections made before they
+        existed are unchanged."""
+        exclude = ({"out", "attempts", "workers", "logs"} | ({"robot"} if self.robot == "floating" else set())
+                   | ({"gt_margin_deg"} if self.gt_margin_deg == 0 else set()))
         return self.model_dump(mode="json", exclude=exclude)
 
 
@@ -202,7 +205,8 @@ def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None
                     break
                 color, depth = frame()
                 obs = observe(color, depth, cam, bounds, pixel_size)
-                gt = ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction) if with_gt else (None, None)
+                gt = (ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction, margin_deg=cfg.gt_margin_deg)
+                      if with_gt else (None, None))
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
                 target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point

@@ -50,11 +50,15 @@ GT_MAX_TILT_DEG = 40.0  # the ground truth calls surfaces steeper than this ungr
 
 
 def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: tuple[int, int],
-                      cfg: SuctionConfig, max_tilt_deg: float = GT_MAX_TILT_DEG) -> tuple[np.ndarray, np.ndarray]:
+                      cfg: SuctionConfig, max_tilt_deg: float = GT_MAX_TILT_DEG,
+                      margin_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``(gt_q float32 (H,W) in {0,1}, gt_action float32 (H,W,3))`` of the current scene.
 
     Surfaces tilted more than ``max_tilt_deg`` from horizontal count as ungraspable: on a steep facet a
     real attempt's point, taken from the quantised heightmap, slides off the facet that the ray found.
+    With ``margin_deg`` > 0 a pixel is graspable only if the approaches tilted by that much (roll and
+    pitch, each way) seal too: a policy's approach is never exactly the true normal, and on a curved or
+    narrow patch (a duck's back, a mug's rim) a few degrees off fails as ``not_flat`` or ``edge``.
     """
     surf = top_surface(cell, bounds, pixel_size, shape)
     action = normal_to_euler(surf.normal)
@@ -63,9 +67,24 @@ def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: 
     upright = surf.normal.reshape(-1, 3)[:, 2] >= np.cos(np.radians(max_tilt_deg))
     candidates = np.flatnonzero(np.isin(bodies, movable_bodies(cell)) & upright)  # a movable object's top
     if candidates.size:
-        seal = seal_test(cell, surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates], cfg)
-        q[candidates] = seal.ok & (peel_torques(cell, seal.body, seal.contact) <= cfg.max_torque)
+        points, actions = surf.point.reshape(-1, 3)[candidates], action.reshape(-1, 3)[candidates]
+        seal = seal_test(cell, points, actions, cfg)
+        ok = seal.ok & (peel_torques(cell, seal.body, seal.contact) <= cfg.max_torque)
+        if margin_deg > 0 and ok.any():
+            ok[ok] = seals_with_margin(cell, points[ok], actions[ok], cfg, margin_deg)
+        q[candidates] = ok
     return q.reshape(shape).astype(np.float32), action.astype(np.float32)
+
+
+def seals_with_margin(cell: Cell, points: np.ndarray, actions: np.ndarray, cfg: SuctionConfig,
+                      margin_deg: float) -> np.ndarray:
+    """(N,) bool: the approaches ``actions`` (N,3) tilted by ``margin_deg`` in roll and in pitch, each way
+    (four per point), all seal at ``points``."""
+    d = np.radians(margin_deg)
+    tilts = np.array([[d, 0.0, 0.0], [-d, 0.0, 0.0], [0.0, d, 0.0], [0.0, -d, 0.0]])
+    tilted = (actions[:, None, :] + tilts[None]).reshape(-1, 3)
+    seal = seal_test(cell, np.repeat(points, len(tilts), axis=0), tilted, cfg)
+    return seal.ok.reshape(len(points), len(tilts)).all(axis=1)
 
 
 def peel_torques(cell: Cell, bodies: np.ndarray, contacts: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ lands on a pixel the ground truth calls graspable for the action taken there.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from sslbench.model.convsac import ConvSAC, approach_angle_deg, cup_axis
@@ -88,7 +89,10 @@ def dense_gt_metrics(net: ConvSAC, split, device: str | torch.device, batch_size
     ``dense_gt_mse_policy`` (Q(s, pi(s)) vs gt at pi(s)) and ``dense_gt_constant_mse_policy``;
     ``actor_angle_deg_median`` and ``actor_outside_cone`` (the actor's angle to a_gt on graspable pixels,
     the fraction beyond the cone), the same for the state's own normals channel (``input_normals_*``);
-    ``argmax_graspable`` (fraction of images whose argmax Q(s, pi(s)) pixel is graspable for pi there)."""
+    ``argmax_graspable`` (fraction of images whose argmax Q(s, pi(s)) pixel is graspable for pi there);
+    ``dense_gt_mse_interior`` and its constant ``dense_gt_interior_constant_mse``: Q(s, a_gt) away from the
+    label boundary (pixels whose 3x3 neighbourhood holds one gt label), and ``dense_gt_boundary_share``, the
+    share of the squared error at boundary pixels, whose label can hinge on sub-pixel geometry."""
     if split.gt_q is None or split.gt_action is None:
         return None
     was_training = net.training
@@ -96,7 +100,8 @@ def dense_gt_metrics(net: ConvSAC, split, device: str | torch.device, batch_size
     low = torch.tensor(net.cfg.euler_low).view(1, 3, 1, 1)
     high = torch.tensor(net.cfg.euler_high).view(1, 3, 1, 1)
     sq = se = sqp = sep = 0.0
-    total_pix = 0
+    sq_in = gt_in_sum = gt_in_sq = 0.0
+    total_pix = n_in = 0
     n_pos = n_out = n_in_out = hits = 0
     ang_pos, in_ang_pos = [], []
     gt_sum = gtp_sum = 0.0
@@ -112,7 +117,14 @@ def dense_gt_metrics(net: ConvSAC, split, device: str | torch.device, batch_size
         q_pi = net.critic(emb, pi)
         ang = approach_angle_deg(pi, ga)
         gq_pi = gq * (ang < cone_deg).to(gq.dtype)
-        sq += float(((q_gt - gq) ** 2).sum())
+        err = (q_gt - gq) ** 2
+        sq += float(err.sum())
+        g4 = gq.reshape(q_gt.shape)
+        interior = (F.max_pool2d(g4, 3, 1, 1) == -F.max_pool2d(-g4, 3, 1, 1)).reshape(err.shape)
+        sq_in += float(err[interior].sum())
+        gt_in_sum += float(gq[interior].sum())
+        gt_in_sq += float((gq[interior] ** 2).sum())
+        n_in += int(interior.sum())
         sqp += float(((q_pi - gq_pi) ** 2).sum())
         gt_sum += float(gq.sum())
         gt_sq += float((gq ** 2).sum())
@@ -144,6 +156,9 @@ def dense_gt_metrics(net: ConvSAC, split, device: str | torch.device, batch_size
         "actor_angle_deg_median": median(ang_pos_t), "actor_outside_cone": outside(ang_pos_t),
         "input_normals_angle_deg_median": median(in_ang_t), "input_normals_outside_cone": outside(in_ang_t),
         "argmax_graspable": hits / n_img if n_img else None,
+        "dense_gt_mse_interior": sq_in / n_in if n_in else None,
+        "dense_gt_interior_constant_mse": gt_in_sq / n_in - (gt_in_sum / n_in) ** 2 if n_in else None,
+        "dense_gt_boundary_share": (sq - sq_in) / sq if sq > 0 else None,
     }
 
 
