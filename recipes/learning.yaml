@@ -25,9 +25,9 @@ pretrain:                       # the shared warm start (identical in quick, tab
 datasets:
   online64:                     # like recipes/quick.yaml's data, another scene seed
     path: datasets/learning64
-    collect: {attempts: 1140, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
+    collect: {attempts: 1200, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.1, resolution: 64, seed: 7, workers: 2, ground_truth: true}
-    split: {train: 1000, eval: 140, negatives: 4}
+    split: {train: 1000, eval: 140, negatives: 4}   # split by episode: 1200 leaves room for whole episodes
   offline64:                    # the warm start's own pretraining data (made with it)
     path: runs/warm-start-64/offline
   synthetic:                    # boxes whose reward is a known function of the state (sslbench.dataset.synthetic)

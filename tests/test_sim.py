@@ -114,6 +114,18 @@ def test_gt_margin_is_part_of_the_data_settings_only_when_set(tmp_path):
     assert _small(tmp_path, "b", gt_margin_deg=8.0).data_settings()["gt_margin_deg"] == 8.0
     with pytest.raises(ValueError):
         _small(tmp_path, "c", gt_margin_deg=-1.0)
+    with pytest.raises(ValueError, match="needs ground truth"):
+        _small(tmp_path, "d", scene_set="online", objects="3", gt_margin_deg=5.0)
+
+
+def test_margin_tilts_are_exactly_the_margin_from_the_approach():
+    from sslbench.geometry import euler_to_matrix
+    from sslbench.sim.groundtruth import tilted_approaches
+
+    base = np.array([[0.7, -0.4, 0.0], [0.0, 0.3, 0.0]])  # a steep roll, where adding to pitch would tilt less
+    axes = euler_to_matrix(tilted_approaches(base, 10.0))[..., :, 2]
+    angle = np.degrees(np.arccos(np.clip(np.einsum("nki,ni->nk", axes, euler_to_matrix(base)[:, :, 2]), -1, 1)))
+    np.testing.assert_allclose(angle, 10.0, atol=1e-6)
 
 
 def _rows(path):

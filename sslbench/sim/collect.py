@@ -73,6 +73,12 @@ class CollectConfig(StrictModel):
         return v
 
     @model_validator(mode="after")
+    def _margin_needs_ground_truth(self) -> "CollectConfig":
+        if self.gt_margin_deg > 0 and not self.with_gt():
+            raise ValueError("gt_margin_deg needs ground truth (offline scenes or ground_truth: true / --gt)")
+        return self
+
+    @model_validator(mode="after")
     def _panda_view(self) -> "CollectConfig":
         if self.robot == "panda" and self.camera_height > self.camera_width:
             raise ValueError("robot panda needs camera_height <= camera_width (taller images see the arm's base)")

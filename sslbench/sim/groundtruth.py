@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from sslbench.geometry import normal_to_euler, pixel_to_world
+from sslbench.geometry import euler_to_matrix, matrix_to_euler, normal_to_euler, pixel_to_world
 from sslbench.sim.cell import Cell
 from sslbench.sim.suction import SuctionConfig, cast_rays, lift_and_hold, movable_bodies, seal_test
 
@@ -78,13 +78,19 @@ def ground_truth_maps(cell: Cell, bounds: np.ndarray, pixel_size: float, shape: 
 
 def seals_with_margin(cell: Cell, points: np.ndarray, actions: np.ndarray, cfg: SuctionConfig,
                       margin_deg: float) -> np.ndarray:
-    """(N,) bool: the approaches ``actions`` (N,3) tilted by ``margin_deg`` in roll and in pitch, each way
-    (four per point), all seal at ``points``."""
+    """(N,) bool: the approaches ``actions`` (N,3) tilted by ``margin_deg`` about the cup's own x and y axes,
+    each way (four per point, each exactly ``margin_deg`` from the approach), all seal at ``points``."""
+    tilted = tilted_approaches(actions, margin_deg)  # (N,4,3)
+    seal = seal_test(cell, np.repeat(points, tilted.shape[1], axis=0), tilted.reshape(-1, 3), cfg)
+    return seal.ok.reshape(tilted.shape[:2]).all(axis=1)
+
+
+def tilted_approaches(actions: np.ndarray, margin_deg: float) -> np.ndarray:
+    """(N,4,3) Euler angles: each approach of ``actions`` (N,3) turned by ``margin_deg`` about its own x and
+    y axes, each way."""
     d = np.radians(margin_deg)
-    tilts = np.array([[d, 0.0, 0.0], [-d, 0.0, 0.0], [0.0, d, 0.0], [0.0, -d, 0.0]])
-    tilted = (actions[:, None, :] + tilts[None]).reshape(-1, 3)
-    seal = seal_test(cell, np.repeat(points, len(tilts), axis=0), tilted, cfg)
-    return seal.ok.reshape(len(points), len(tilts)).all(axis=1)
+    tilts = euler_to_matrix(np.array([[d, 0.0, 0.0], [-d, 0.0, 0.0], [0.0, d, 0.0], [0.0, -d, 0.0]]))  # (4,3,3)
+    return matrix_to_euler(euler_to_matrix(np.asarray(actions, dtype=np.float64))[:, None] @ tilts[None])
 
 
 def peel_torques(cell: Cell, bodies: np.ndarray, contacts: np.ndarray) -> np.ndarray:

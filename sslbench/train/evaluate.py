@@ -119,8 +119,8 @@ def dense_gt_metrics(net: ConvSAC, split, device: str | torch.device, batch_size
         gq_pi = gq * (ang < cone_deg).to(gq.dtype)
         err = (q_gt - gq) ** 2
         sq += float(err.sum())
-        g4 = gq.reshape(q_gt.shape)
-        interior = (F.max_pool2d(g4, 3, 1, 1) == -F.max_pool2d(-g4, 3, 1, 1)).reshape(err.shape)
+        # (B,H,W) pools as unbatched (C=B): each image alone, -inf padding at its border
+        interior = F.max_pool2d(gq, 3, 1, 1) == -F.max_pool2d(-gq, 3, 1, 1)
         sq_in += float(err[interior].sum())
         gt_in_sum += float(gq[interior].sum())
         gt_in_sq += float((gq[interior] ** 2).sum())
