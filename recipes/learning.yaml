@@ -3,7 +3,7 @@
 # truth with a constant map's) and in closed loop on the same 200 held-out online attempts (beside the heuristic
 # and random policies). ~20 min on 2 cores after the shared warm start (made first when missing):
 #   sslbench study recipes/learning.yaml --runs-dir runs/learning --out reports/learning --workers 2
-description: "Learning study: known-answer checks, the warm start and a narrower one, sparse training from scratch, fine-tuning both heads or the critic alone at 60-1000 grasps (64x64)"
+description: "Learning study: known-answer checks, the warm start (its seeds, without augmentation, narrower), sparse training from scratch, fine-tuning both heads or the critic alone at 60-1000 grasps (64x64)"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -22,6 +22,7 @@ pretrain:                       # the shared warm start (identical in quick, tab
     seed: 0
     network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
     optim: {lr: 1.0e-3}
+    augment: {dihedral: true, colour: true}   # the bin's flips and transpose, RGB channel order (docs/learning.md)
 datasets:
   online64:                     # like recipes/quick.yaml's data, another scene seed
     path: datasets/learning64
@@ -55,15 +56,27 @@ settings:
     evaluation: {data: synthetic}
     train: {data: synthetic, train_size: 2500, epochs: 8, network: {widths: [8, 16], embed_dim: 16, head_hidden: 16},
             optim: {lr: 1.0e-3}, augment: {weak_shift_px: 1.0, strong_shift_px: 3.0}}
-  # the warm start, and one at half the width
+  # the warm start; its pretraining at other seeds, without its augmentation, and at half the width
   - name: warm-start
     note: "the shared warm start (dense ground-truth pretraining on offline scenes), as it is"
     checkpoint: runs/warm-start-64/pretrain.pt
+  - name: warm-start-other-seeds
+    note: "the warm start's pretraining at seeds 1 and 2 (the shared one is seed 0): its spread"
+    seeds: [1, 2]
+    pretrain: {data: offline64, epochs: 20, threads: 1,
+               network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true},
+               optim: {lr: 1.0e-3}, augment: {dihedral: true, colour: true}}
+  - name: warm-start-unaugmented
+    note: "the warm start's pretraining without flips or colour permutation (the earlier warm start), 3 seeds"
+    seeds: [0, 1, 2]
+    pretrain: {data: offline64, epochs: 20, threads: 1,
+               network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true},
+               optim: {lr: 1.0e-3}, augment: {dihedral: false, colour: false}}
   - name: warm-start-narrow
     note: "the warm start's pretraining at half the width (widths 8/16/32, embedding and heads 16)"
     pretrain: {data: offline64, epochs: 20, threads: 1,
                network: {widths: [8, 16, 32], embed_dim: 16, head_hidden: 16, state_skip: true},
-               optim: {lr: 1.0e-3}}
+               optim: {lr: 1.0e-3}, augment: {dihedral: true, colour: true}}
   # sparse rewards on online grasps the warm start collected
   - name: on-scratch-n600
     note: "sparse ON from scratch, 600 grasps, 20 epochs at lr 1e-3 (the warm start's network)"

@@ -24,6 +24,7 @@ pretrain:                       # the shared warm start (identical in quick, tab
     seed: 0
     network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
     optim: {lr: 1.0e-3}
+    augment: {dihedral: true, colour: true}   # the bin's flips and transpose, RGB channel order (docs/learning.md)
 online:                         # sslbench.online.OnlineConfig: the defaults of every run
   bins: 30
   max_attempts_per_bin: 15      # an episode ends when the bin is clear or after 15 attempts

@@ -24,6 +24,7 @@ pretrain:                       # the shared warm start (identical in quick, tab
     seed: 0
     network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
     optim: {lr: 1.0e-3}
+    augment: {dihedral: true, colour: true}   # the bin's flips and transpose, RGB channel order (docs/learning.md)
 dataset:
   path: datasets/quick64
   train_size: 600

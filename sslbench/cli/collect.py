@@ -29,7 +29,7 @@ def collect(
                                       help="Store approximate ground-truth Q/action maps (default: offline only)."),
     gt_margin: float = typer.Option(0.0, "--gt-margin-deg",
                                     help="Ground truth calls a pixel graspable only if approaches tilted this many "
-                                         "degrees (roll, pitch, each way) seal too."),
+                                         "degrees about the approach's own two tilt axes, each way, seal too."),
     robot: str = typer.Option("floating", "--robot",
                               help="floating: a free suction cup; panda: a Franka Panda beside the bin must reach "
                                    "each grasp by IK first (unreachable grasps are failures)."),

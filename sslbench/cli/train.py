@@ -156,7 +156,7 @@ def pretrain(
     device: str = typer.Option("cpu", "--device", help="cpu | cuda | cuda:N"),
     threads: int = typer.Option(None, "--threads", help="Torch intra-op threads."),
     lr: float = typer.Option(None, "--lr", help="Adam learning rate (default 1e-4)."),
-    config: Path = typer.Option(None, "--config", help="YAML with 'network:' / 'optim:' keys of PretrainConfig."),
+    config: Path = typer.Option(None, "--config", help="YAML with 'network:' / 'optim:' / 'loss:' / 'augment:' keys of PretrainConfig (augment: flips and RGB order, on by default)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Dense offline pretraining of ConvSAC against ground-truth Q maps and surface-normal actions."""

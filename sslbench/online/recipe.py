@@ -126,13 +126,11 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
 
     Returns (runs, {run_id: OnlineConfig}, points in the grid)."""
     from sslbench.runner.only import parse_only
-    from sslbench.runner.recipe import axes_of, expand, run_words
+    from sslbench.runner.recipe import axes_of, block_train, expand, run_words
     from sslbench.runner.store import PlannedRun, run_id
     from sslbench.runner.worker import git_commit
 
     keep = parse_only(only)
-    from sslbench.runner.recipe import block_train
-
     points = expand(recipe)  # type: ignore[arg-type]
     bases = {b: base_config(recipe, where=f"recipe {recipe_path}", device=device, block=b)
              for b in dict.fromkeys(p.block for p in points)}

@@ -91,12 +91,15 @@ class CollectConfig(StrictModel):
         return self.scene_set == "offline" if self.ground_truth is None else self.ground_truth
 
     def data_settings(self) -> dict:
-        """The settings that determine the data (compared on resume). ``robot`` is left out when it is
-        "floating" and ``gt_margin_deg`` when it is 0, so the settings of collections made before they
-        existed are unchanged."""
-        exclude = ({"out", "attempts", "workers", "logs"} | ({"robot"} if self.robot == "floating" else set())
-                   | ({"gt_margin_deg"} if self.gt_margin_deg == 0 else set()))
-        return self.model_dump(mode="json", exclude=exclude)
+        """The settings that determine the data (compared on resume). A setting added after collections
+        existed (:data:`LATER_SETTINGS`) is left out at its default, so their settings are unchanged."""
+        later = {k for k, default in LATER_SETTINGS.items() if getattr(self, k) == default}
+        return self.model_dump(mode="json", exclude={"out", "attempts", "workers", "logs"} | later)
+
+
+#: settings added to :class:`CollectConfig` after datasets were collected, with the default at which a
+#: collection's settings omit them (its data is what it was before the setting existed)
+LATER_SETTINGS: dict[str, object] = {"robot": "floating", "gt_margin_deg": 0.0}
 
 
 def episode_id(seed: int, index: int) -> str:

@@ -28,7 +28,14 @@ The choices (:class:`DenseLossConfig`; docs/learning.md measures each one):
   `seal_broke` failures but made the critic rate the floor next to objects (Q up to 0.78 on online scenes),
   and closed-loop success fell (docs/learning.md).
 
-No augmentation. The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
+Augmentation (:class:`PretrainAugmentConfig`, on by default): ``dihedral`` shows each sample under a random
+one of the bin's symmetries (flips of the rows and of the columns, and a transpose where the maps are
+square: 8 in all), exact on the pixel grid; the normal channels and the ground-truth approach move with
+the image (:func:`dihedral`), so a mirrored scene keeps its true labels. ``colour`` permutes each sample's
+RGB channels (:func:`permute_colour`), so that a colour cannot stand for an object type: the offline set
+gives each type its own colour and the online objects have others. On the shared warm start the two
+together raised closed-loop success on held-out online bins from 52.5% to 62% (3 and 2 pretraining seeds;
+docs/learning.md, section 2). The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
 ``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
 size it was trained on.
 """
@@ -62,6 +69,14 @@ class DenseLossConfig(StrictModel):
                              "distance in pixels to the nearest ungraspable pixel (0: the 0/1 maps as stored)")
 
 
+class PretrainAugmentConfig(StrictModel):
+    """Label-preserving augmentation of dense pretraining batches (module docstring)."""
+
+    dihedral: bool = Field(True, description="random flips of each sample's rows and columns, and a transpose "
+                           "where the maps are square")
+    colour: bool = Field(True, description="random permutation of each sample's RGB channels")
+
+
 class PretrainConfig(StrictModel):
     data: str = Field(..., description="dataset store with gt_q / gt_action")
     out: str = Field(..., description="checkpoint path to write")
@@ -73,6 +88,7 @@ class PretrainConfig(StrictModel):
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     optim: OptimConfig = Field(default_factory=OptimConfig)
     loss: DenseLossConfig = Field(default_factory=DenseLossConfig)
+    augment: PretrainAugmentConfig = Field(default_factory=PretrainAugmentConfig)
 
 
 def load_dense(cfg: PretrainConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -174,6 +190,63 @@ def actor_mask(states: torch.Tensor, gt_action: torch.Tensor, net, pixels: str) 
     return ((states[:, 6] > FLOOR_THRESHOLD) & within).to(states.dtype)
 
 
+def axis_to_euler(axis: torch.Tensor) -> torch.Tensor:
+    """Euler maps (B, 3, H, W), yaw 0, whose cup axis (:func:`sslbench.model.convsac.cup_axis`) is the unit
+    ``axis`` (B, 3, H, W): the inverse of ``cup_axis`` at yaw 0, as :func:`sslbench.geometry.normal_to_euler`."""
+    roll = -torch.asin(axis[:, 1].clamp(-1.0, 1.0))
+    pitch = torch.atan2(axis[:, 0], axis[:, 2])
+    return torch.stack([roll, pitch, torch.zeros_like(roll)], dim=1)
+
+
+def _where(flag: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.where(flag.view(-1, *([1] * (a.dim() - 1))), a, b)
+
+
+def dihedral(maps: torch.Tensor, vectors: tuple[slice, ...], flips: torch.Tensor) -> torch.Tensor:
+    """``maps`` (B, C, H, W) under per-sample symmetries of the square grid. ``flips`` (B, 3) bool: flip the
+    columns (world x -> -x), flip the rows (y -> -y), then transpose (x <-> y). Each slice in ``vectors``
+    names three channels holding a world vector (x, y, z), whose components move with the pixels. Maps that
+    are not square are never transposed."""
+    square = maps.shape[-1] == maps.shape[-2]
+    if not square:
+        flips = torch.stack([flips[:, 0], flips[:, 1], torch.zeros_like(flips[:, 2])], dim=1)
+    out = maps.clone()
+    for v in vectors:  # the vector components first, in the original pixel order
+        x, y = maps[:, v][:, 0], maps[:, v][:, 1]
+        x = _where(flips[:, 0], -x, x)
+        y = _where(flips[:, 1], -y, y)
+        x, y = _where(flips[:, 2], y, x), _where(flips[:, 2], x, y)
+        out[:, v.start] = x
+        out[:, v.start + 1] = y
+    out = _where(flips[:, 0], out.flip(-1), out)
+    out = _where(flips[:, 1], out.flip(-2), out)
+    if not square:
+        return out
+    return _where(flips[:, 2], out.transpose(-1, -2), out)
+
+
+def permute_colour(states: torch.Tensor, perms: torch.Tensor) -> torch.Tensor:
+    """``states`` with each sample's RGB channels in the order ``perms[i]`` (``perms`` (B, 3) long)."""
+    h, w = states.shape[-2:]
+    rgb = states[:, :3].gather(1, perms[:, :, None, None].expand(-1, -1, h, w))
+    return torch.cat([rgb, states[:, 3:]], dim=1)
+
+
+def augment_batch(states: torch.Tensor, gt_q: torch.Tensor, gt_axis: torch.Tensor, aug: PretrainAugmentConfig,
+                  generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One batch under :class:`PretrainAugmentConfig`: (states, gt_q, gt_axis), ``gt_axis`` the cup axis of the
+    ground-truth action (B, 3, H, W). Draws nothing for an option that is off."""
+    b = states.shape[0]
+    if aug.dihedral:
+        flips = torch.rand(b, 3, generator=generator, device=generator.device).to(states.device) < 0.5
+        joined = dihedral(torch.cat([states, gt_q[:, None], gt_axis], dim=1), (slice(3, 6), slice(8, 11)), flips)
+        states, gt_q, gt_axis = joined[:, :7], joined[:, 7], joined[:, 8:]
+    if aug.colour:
+        perms = torch.rand(b, 3, generator=generator, device=generator.device).argsort(dim=1)  # uniform per sample
+        states = permute_colour(states, perms.to(states.device))
+    return states, gt_q, gt_axis
+
+
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     """Dense pretraining; writes the checkpoint atomically to ``cfg.out`` and returns a summary."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -188,6 +261,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     states, gt_q, gt_action = load_dense(cfg)
+    augmenting = cfg.augment.dihedral or cfg.augment.colour
     raw_action = torch.nan_to_num(gt_action)
     torch.manual_seed(cfg.seed)
     net = ConvSAC(cfg.network).to(device).train()
@@ -200,6 +274,10 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     states, gt_q, gt_action = states.to(device), gt_q.to(device), gt_action.to(device)
     # the actor loss counts where the true action is inside the bounds (before clipping), on objects
     mask = actor_mask(states, raw_action.to(device), net, loss.actor_pixels)
+    if augmenting:  # batches are moved as cup axes and turned back into Euler angles after augmentation
+        from sslbench.model.convsac import cup_axis
+
+        gt_axis = cup_axis(raw_action).to(device)
     gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, 0, 1))
     o = cfg.optim
     adam = dict(lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
@@ -218,8 +296,14 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
             sums = torch.zeros(2, device=device)
             for i in range(steps):
                 idx = perm[i * bsz:(i + 1) * bsz]
-                emb = net.encode(states[idx])
-                a_gt, q_gt, m = gt_action[idx], gt_q[idx], mask[idx]
+                if augmenting:
+                    s_b, q_gt, axis = augment_batch(states[idx], gt_q[idx], gt_axis[idx], cfg.augment, gen)
+                    raw = axis_to_euler(axis)
+                    a_gt = torch.maximum(torch.minimum(raw, high.to(device)), low.to(device))
+                    m = actor_mask(s_b, raw, net, loss.actor_pixels)
+                else:
+                    s_b, a_gt, q_gt, m = states[idx], gt_action[idx], gt_q[idx], mask[idx]
+                emb = net.encode(s_b)
                 mean, log_std = net.actor(emb if loss.actor_trains_encoder else emb.detach())
                 critic_loss = dense_critic_loss(net.critic_logits(emb, a_gt), q_gt)
                 if loss.critic_actions == "cone":
