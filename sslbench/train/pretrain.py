@@ -33,9 +33,9 @@ one of the bin's symmetries (flips of the rows and of the columns, and a transpo
 square: 8 in all), exact on the pixel grid; the normal channels and the ground-truth approach move with
 the image (:func:`dihedral`), so a mirrored scene keeps its true labels. ``colour`` permutes each sample's
 RGB channels (:func:`permute_colour`), so that a colour cannot stand for an object type: the offline set
-gives each type its own colour and the online objects have others. On the shared warm start the two
-together raised closed-loop success on held-out online bins from 52.5% to 62% (3 and 2 pretraining seeds;
-docs/learning.md, section 2). The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
+gives each type its own colour and the online objects have others. In pilots of the shared warm start
+(3 pretraining seeds each, the same 200 held-out online attempts) mean closed-loop success went from 52.5%
+without augmentation to 58.5% with the flips and 60.8% with both (docs/learning.md, section 2). The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
 ``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
 size it was trained on.
 """
