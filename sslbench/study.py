@@ -323,8 +323,26 @@ def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool 
         if info["train"]["status"] != "ok":
             write_json(out / "evaluation.json", {**info, "data": None, "sim": None})
             return info
+    info["train_data"] = train_data_summary(cfg)
     net, ckpt = ce.load(out / "checkpoint.pt")
     return _evaluate(study, s, out, net, ckpt, info, runs)
+
+
+def train_data_summary(cfg) -> dict:
+    """``{attempts, success_rate}`` of the attempts a (pre)training config learns from: the first
+    ``train_size`` of a training run's train split; a pretraining's split, or every attempt without one."""
+    import numpy as np
+
+    from sslbench.dataset import DatasetStore
+
+    store = DatasetStore.open(cfg.data)
+    split = cfg.train_split if hasattr(cfg, "train_split") else cfg.split
+    if split is not None:
+        indices = store.split_arrays(split)["indices"][:getattr(cfg, "train_size", None)]
+    else:
+        indices = np.arange(store.num_attempts)
+    reward = store.column("reward")[indices]
+    return {"attempts": int(len(indices)), "success_rate": float(reward.mean()) if len(indices) else None}
 
 
 def _evaluate(study: Study, s: Setting, out: Path, net, ckpt, info: dict, runs: Path) -> dict:
@@ -355,6 +373,7 @@ FIGURES = (
     ("argmax_graspable", ("data", "argmax_graspable"), None, None),
     ("sim_success_rate", ("sim", "success_rate"), "sim_heuristic_success_rate", ("sim", "heuristic_success_rate")),
     ("sim_random_success_rate", ("sim", "random_success_rate"), None, None),
+    ("train_data_success_rate", ("train_data", "success_rate"), None, None),
 )
 
 
@@ -403,7 +422,8 @@ def _cell(v, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def rows_markdown(rows: list[dict]) -> str:
-    cols = [("setting", None), ("seeds", None), ("attempts MSE / const", ("eval_mse_attempts", "constant_mse_attempts")),
+    cols = [("setting", None), ("seeds", None), ("train data success", ("train_data_success_rate", None)),
+            ("attempts MSE / const", ("eval_mse_attempts", "constant_mse_attempts")),
             ("dense GT MSE / const", ("dense_gt_mse", "dense_gt_constant_mse")),
             ("away from label edges / const", ("dense_gt_mse_interior", "dense_gt_interior_constant_mse")),
             ("dense at pi / const", ("dense_gt_mse_policy", "dense_gt_constant_mse_policy")),

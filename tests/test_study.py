@@ -27,7 +27,7 @@ def recipe(tmp_path, **changes):
         "settings": [
             {"name": "warm", "pretrain": {"data": "syn", "epochs": 2, "network": NET}},
             {"name": "on-warm", "seeds": [0, 1], "train": {"data": "syn", "init": "warm", "epochs": 2}},
-            {"name": "on-scratch", "train": {"data": "syn", "epochs": 2, "network": NET}},
+            {"name": "on-scratch", "train": {"data": "syn", "epochs": 2, "network": NET, "train_size": 8}},
         ],
     }
     doc.update(changes)
@@ -53,6 +53,17 @@ def test_study_runs_every_setting_and_reports_one_row_each(tmp_path):
     assert rows["on-warm"]["dense_gt_mse"]["low"] <= rows["on-warm"]["dense_gt_mse"]["mean"]
     assert rows["warm"]["dense_gt_mse"]["low"] is None  # one seed: the value alone
     assert rows["warm"]["sim_success_rate"] is None
+    # each row names the success rate of the attempts it learned from (a train_size takes the split's first N)
+    from sslbench.dataset import DatasetStore
+
+    store = DatasetStore.open(tmp_path / "syn.zarr")
+    train, reward = store.split_arrays("train")["indices"], store.column("reward")
+    assert len(train) == 16 and 0 < reward[train].mean() < 1
+    assert rows["on-warm"]["train_data_success_rate"]["mean"] == pytest.approx(float(reward[train].mean()))
+    assert rows["on-scratch"]["train_data_success_rate"]["mean"] == pytest.approx(float(reward[train[:8]].mean()))
+    ev = json.loads((runs / "on-scratch" / "seed0" / "evaluation.json").read_text())
+    assert ev["train_data"]["attempts"] == 8
+    assert json.loads((runs / "warm" / "seed0" / "evaluation.json").read_text())["train_data"]["attempts"] == 24
     written = write_study_report(study, runs, tmp_path / "report", "study.yaml")
     assert [p.name for p in written] == ["report.json", "report.md", "report.csv"]
     md = (tmp_path / "report" / "report.md").read_text()
@@ -129,3 +140,16 @@ def test_shipped_learning_study_loads_and_shares_the_warm_start():
     kinds = {s.name: s.kind for s in study.settings}
     assert kinds["warm-start"] == "checkpoint" and kinds["on-scratch-n600"] == "train"
     assert study.evaluation.sim is not None and study.evaluation.sim.attempts == 200
+    # the sweep of the learning issue: train sizes, learning rates, resolutions, collection policies
+    train = {s.name: s.train for s in study.settings if s.kind == "train"}
+    critic = [t for t in train.values() if t["optim"].get("actor_lr") == 0.0 and str(t.get("init", "")).endswith(".pt")]
+    assert {60, 240, 600, 1000, 3000} <= {t["train_size"] for t in critic}
+    assert {1.0e-4, 3.0e-4, 1.0e-3} <= {t["optim"]["lr"] for t in critic if t["train_size"] == 600}
+    assert {study.datasets[t["data"]].collect["policy"] for t in critic if t["train_size"] == 600} >= {"heuristic"}
+    assert len({study.datasets[t["data"]].collect.get("epsilon") for t in critic if t["train_size"] == 600}) >= 2
+    resolutions = {study.datasets[(s.pretrain or {}).get("data", "")].collect["resolution"]
+                   for s in study.settings if s.kind == "pretrain" and s.pretrain["data"] in ("offline32",)}
+    assert resolutions == {32} and study.datasets["offline64"].collect is None
+    for name in ("online64-large", "online64-weak", "online64-heuristic", "online32-train"):
+        sp = study.datasets[name].split
+        assert sp.train >= max(t["train_size"] for t in train.values() if t["data"] == name)

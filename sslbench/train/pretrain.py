@@ -35,9 +35,10 @@ the image (:func:`dihedral`), so a mirrored scene keeps its true labels. ``colou
 RGB channels (:func:`permute_colour`), so that a colour cannot stand for an object type: the offline set
 gives each type its own colour and the online objects have others. In pilots of the shared warm start
 (3 pretraining seeds each, the same 200 held-out online attempts) mean closed-loop success went from 52.5%
-without augmentation to 58.5% with the flips and 60.8% with both (docs/learning.md, section 2). The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what
-``collect --policy model:PATH``, ``train --init`` and online learning start from; it records the heightmap
-size it was trained on.
+without augmentation to 58.5% with the flips and 60.8% with both (docs/learning.md, section 2).
+
+The checkpoint (format in :mod:`sslbench.model.checkpoint`) is what ``collect --policy model:PATH``,
+``train --init`` and online learning start from; it records the heightmap size it was trained on.
 """
 
 from __future__ import annotations
@@ -208,7 +209,7 @@ def dihedral(maps: torch.Tensor, vectors: tuple[slice, ...], flips: torch.Tensor
     names three channels holding a world vector (x, y, z), whose components move with the pixels. Maps that
     are not square are never transposed."""
     square = maps.shape[-1] == maps.shape[-2]
-    if not square:
+    if not square:  # a transpose would change the shape: never
         flips = torch.stack([flips[:, 0], flips[:, 1], torch.zeros_like(flips[:, 2])], dim=1)
     out = maps.clone()
     for v in vectors:  # the vector components first, in the original pixel order
@@ -220,9 +221,7 @@ def dihedral(maps: torch.Tensor, vectors: tuple[slice, ...], flips: torch.Tensor
         out[:, v.start + 1] = y
     out = _where(flips[:, 0], out.flip(-1), out)
     out = _where(flips[:, 1], out.flip(-2), out)
-    if not square:
-        return out
-    return _where(flips[:, 2], out.transpose(-1, -2), out)
+    return _where(flips[:, 2], out.transpose(-1, -2), out) if square else out
 
 
 def permute_colour(states: torch.Tensor, perms: torch.Tensor) -> torch.Tensor:
@@ -266,18 +265,18 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     net = ConvSAC(cfg.network).to(device).train()
     ema = copy.deepcopy(net).requires_grad_(False).eval()
-    low = torch.tensor(cfg.network.euler_low).view(1, 3, 1, 1)
-    high = torch.tensor(cfg.network.euler_high).view(1, 3, 1, 1)
-    gt_action = torch.maximum(torch.minimum(torch.nan_to_num(gt_action), high), low)
+    low = torch.tensor(cfg.network.euler_low, device=device).view(1, 3, 1, 1)
+    high = torch.tensor(cfg.network.euler_high, device=device).view(1, 3, 1, 1)
     loss = cfg.loss
-    gt_q = soften(torch.nan_to_num(gt_q), loss.soften_px)
-    states, gt_q, gt_action = states.to(device), gt_q.to(device), gt_action.to(device)
-    # the actor loss counts where the true action is inside the bounds (before clipping), on objects
-    mask = actor_mask(states, raw_action.to(device), net, loss.actor_pixels)
+    gt_q = soften(torch.nan_to_num(gt_q), loss.soften_px).to(device)
+    states, raw_action = states.to(device), raw_action.to(device)
     if augmenting:  # batches are moved as cup axes and turned back into Euler angles after augmentation
         from sslbench.model.convsac import cup_axis
 
-        gt_axis = cup_axis(raw_action).to(device)
+        gt_axis = cup_axis(raw_action)
+    else:  # the actor loss counts where the true action is inside the bounds (before clipping), on objects
+        gt_action = torch.clamp(raw_action, low, high)
+        mask = actor_mask(states, raw_action, net, loss.actor_pixels)
     gen = torch.Generator(device=device).manual_seed(epoch_seed(cfg.seed, 0, 1))
     o = cfg.optim
     adam = dict(lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
@@ -299,7 +298,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
                 if augmenting:
                     s_b, q_gt, axis = augment_batch(states[idx], gt_q[idx], gt_axis[idx], cfg.augment, gen)
                     raw = axis_to_euler(axis)
-                    a_gt = torch.maximum(torch.minimum(raw, high.to(device)), low.to(device))
+                    a_gt = torch.clamp(raw, low, high)
                     m = actor_mask(s_b, raw, net, loss.actor_pixels)
                 else:
                     s_b, a_gt, q_gt, m = states[idx], gt_action[idx], gt_q[idx], mask[idx]
