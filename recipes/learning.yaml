@@ -30,20 +30,20 @@ datasets:
               epsilon: 0.1, resolution: 64, seed: 7, workers: 2, ground_truth: true}
     split: {train: 1000, eval: 140, negatives: 4}   # split by episode: 1200 leaves room for whole episodes
   online64-large:               # the same collection at another scene seed, big enough for 3000 training grasps
-    path: datasets/learning64-large
+    path: datasets/learning64-large   # (its eval split is the runs' per-epoch check; rows are scored on online64's)
     collect: {attempts: 3400, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.1, resolution: 64, seed: 17, workers: 2, ground_truth: true}
-    split: {train: 3000, eval: 0, negatives: 4}
+    split: {train: 3000, eval: 140, negatives: 4}
   online64-weak:                # the warm start with half its grasps at random pixels: a ~35% collection policy
     path: datasets/learning64-weak
-    collect: {attempts: 800, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
+    collect: {attempts: 860, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.5, resolution: 64, seed: 27, workers: 2, ground_truth: true}
-    split: {train: 600, eval: 0, negatives: 4}
+    split: {train: 600, eval: 140, negatives: 4}
   online64-heuristic:           # the heuristic policy (heightmap normals), the strongest collector here
     path: datasets/learning64-heuristic
-    collect: {attempts: 800, scene_set: online, objects: "10-12", policy: heuristic,
+    collect: {attempts: 860, scene_set: online, objects: "10-12", policy: heuristic,
               epsilon: 0.05, resolution: 64, seed: 37, workers: 2, ground_truth: true}
-    split: {train: 600, eval: 0, negatives: 4}
+    split: {train: 600, eval: 140, negatives: 4}
   offline64:                    # the warm start's own pretraining data (made with it)
     path: runs/warm-start-64/offline
   offline32:                    # the warm start's pretraining data at 32x32 (same scenes and policy)
@@ -57,9 +57,9 @@ datasets:
     split: {train: 200, eval: 140, negatives: 4}
   online32-train:               # online64's collection at 32x32: by the 32x32 warm start at epsilon 0.1
     path: datasets/learning32-train
-    collect: {attempts: 800, scene_set: online, objects: "10-12", policy: "model:@warm-start-32",
+    collect: {attempts: 860, scene_set: online, objects: "10-12", policy: "model:@warm-start-32",
               epsilon: 0.1, resolution: 32, seed: 47, workers: 2, ground_truth: true}
-    split: {train: 600, eval: 0, negatives: 4}
+    split: {train: 600, eval: 140, negatives: 4}
   synthetic:                    # boxes whose reward is a known function of the state (sslbench.dataset.synthetic)
     path: datasets/learning-synthetic
     synthetic: {episodes: 600, attempts: 5, resolution: 32, seed: 0}

@@ -130,6 +130,10 @@ def load_study(path: str | Path) -> Study:
         spec = s.pretrain if s.kind == "pretrain" else s.train
         if spec.get("data") not in study.datasets:
             raise UserError(f"study {path}: setting {s.name!r}: data {spec.get('data')!r} is not one of datasets")
+        split = study.datasets[spec["data"]].split
+        if s.kind == "train" and split is not None and split.eval == 0:
+            raise UserError(f"study {path}: setting {s.name!r} trains on {spec['data']!r}, whose split has no eval "
+                            "attempts (a training run scores itself on its data's eval split); give it split.eval > 0")
         init = spec.get("init") if s.kind == "train" else None
         if init is not None and init not in pretrains and not _is_path(init):
             raise UserError(f"study {path}: setting {s.name!r}: init {init!r} is not a pretrain setting "

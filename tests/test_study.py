@@ -90,6 +90,8 @@ def test_only_a_setting_whose_init_is_missing_is_refused(tmp_path):
     ({"settings": [{"name": "a", "train": {"data": "syn", "init": "w.pt"}, "checkpoint": "w.pt"}]}, "exactly one of"),
     ({"pretrain": {"checkpoint": "w.pt", "train": {"data": "x"}}}, "pretrain.train.data is set"),
     ({"evaluation": {"data": "x"}}, "evaluation data 'x' is not one of datasets"),
+    ({"datasets": {"syn": {"path": "s.zarr", "synthetic": {"episodes": 2}, "split": {"train": 4, "eval": 0}}}},
+     "setting 'on-warm' trains on 'syn', whose split has no eval attempts"),
 ])
 def test_bad_study_recipes_are_one_line(tmp_path, change, message):
     with pytest.raises(UserError, match=message) as err:
