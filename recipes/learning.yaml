@@ -34,7 +34,7 @@ datasets:
     collect: {attempts: 3400, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.1, resolution: 64, seed: 17, workers: 2, ground_truth: true}
     split: {train: 3000, eval: 140, negatives: 4}
-  online64-weak:                # the warm start with half its grasps at random pixels: a ~35% collection policy
+  online64-weak:                # the warm start with half its grasps at random object pixels: a weaker collector (47%)
     path: datasets/learning64-weak
     collect: {attempts: 860, scene_set: online, objects: "10-12", policy: "model:runs/warm-start-64/pretrain.pt",
               epsilon: 0.5, resolution: 64, seed: 27, workers: 2, ground_truth: true}
