@@ -124,22 +124,22 @@ def test_a_block_with_its_own_online_settings(tmp_path):
 
 
 def test_online_pilots_differ_from_the_online_recipes_on_only_in_lr_or_length(tmp_path):
-    """docs/studies/online-on-pilots.yaml: recipes/online.yaml's ON, one block at critic lr 3e-4 and one at 60
-    bins, from the same warm start; every other setting is the recipe's, so its runs compare with reports/online."""
+    """docs/studies/online-on-pilots.yaml: recipes/online.yaml's ON, one block at critic lr 3e-4 and two at 60
+    and 120 bins, from the same warm start; every other setting is the recipe's, so its runs compare with reports/online."""
     from sslbench.online.recipe import base_config, load_online_recipe, plan_online
 
     online = load_online_recipe(ROOT / "recipes" / "online.yaml")
     pilots = load_online_recipe(ROOT / "docs" / "studies" / "online-on-pilots.yaml")
     assert pilots.pretrain == online.pretrain and pilots.online == online.online
     runs, specs, _ = plan_online(pilots, "pilots", tmp_path, "fp")
-    assert sorted((r.block, r.axes["seed"]) for r in runs) == [("bins60", 0), ("bins60", 1), ("lr3e-4", 0),
-                                                              ("lr3e-4", 1)]
+    assert sorted((r.block, r.axes["seed"]) for r in runs) == [("bins120", 0), ("bins120", 1), ("bins60", 0),
+                                                              ("bins60", 1), ("lr3e-4", 0), ("lr3e-4", 1)]
     reference = base_config(online).model_dump()
     for r in runs:
         cfg = specs[r.run_id]
         assert cfg.ssl.variant == "on"
         changed = {"lr3e-4": ("optim", {**reference["optim"], "lr": 3.0e-4}),
-                   "bins60": ("bins", 60)}[r.block]
+                   "bins60": ("bins", 60), "bins120": ("bins", 120)}[r.block]
         got = cfg.model_dump()
         assert got[changed[0]] == changed[1]
         assert {k: v for k, v in got.items() if k not in (changed[0], "seed", "ssl")} == \

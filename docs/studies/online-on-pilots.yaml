@@ -1,12 +1,12 @@
 # Two pilots of recipes/online.yaml's ON (docs/learning.md section 4): what moves its end above the warm start?
 # Everything is recipes/online.yaml's except, per block, the critic's learning rate (3e-4, the offline
-# recipes' fine-tuning rate, against 1e-4) and the run's length (60 bins, ~900 attempts, against 30). It lives
+# recipes' fine-tuning rate, against 1e-4) and the run's length (60 and 120 bins, ~900 and ~1,800 attempts, against 30). It lives
 # beside the docs until recipes/online.yaml is next regenerated with all the reports, when what it shows moves
 # there (a change under recipes/ makes every committed report stale).
 #   sslbench online --recipe docs/studies/online-on-pilots.yaml --runs-dir runs/online-pilots --workers 2
 # (no --report: the report keys a Table II row by the variant's axes, so both blocks would pool into one ON row;
 # docs/learning.md reads each run's result.json and metrics.jsonl, and `sslbench evaluate RUN --sim --attempts 200`)
-description: "Online ON pilots (docs/learning.md section 4): recipes/online.yaml's ON with critic lr 3e-4, and with 60 bins"
+description: "Online ON pilots (docs/learning.md section 4): recipes/online.yaml's ON with critic lr 3e-4, and with 60 and 120 bins"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -47,3 +47,5 @@ grid:
       train: {optim: {lr: 3.0e-4}}
     - name: bins60
       train: {bins: 60}
+    - name: bins120
+      train: {bins: 120}
