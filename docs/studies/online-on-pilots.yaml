@@ -1,10 +1,10 @@
-# Two pilots of recipes/online.yaml's ON (docs/learning.md section 4): what moves its end above the warm start?
+# Three pilots of recipes/online.yaml's ON (docs/learning.md section 4): what moves its end above the warm start?
 # Everything is recipes/online.yaml's except, per block, the critic's learning rate (3e-4, the offline
-# recipes' fine-tuning rate, against 1e-4) and the run's length (60 and 120 bins, ~900 and ~1,800 attempts, against 30). It lives
-# beside the docs until recipes/online.yaml is next regenerated with all the reports, when what it shows moves
-# there (a change under recipes/ makes every committed report stale).
+# recipes' fine-tuning rate, against 1e-4) and the run's length (60 and 120 bins, ~900 and ~1,750 attempts,
+# against 30). It lives beside the docs until recipes/online.yaml is next regenerated with all the reports,
+# when what it shows moves there (a change under recipes/ makes every committed report stale).
 #   sslbench online --recipe docs/studies/online-on-pilots.yaml --runs-dir runs/online-pilots --workers 2
-# (no --report: the report keys a Table II row by the variant's axes, so both blocks would pool into one ON row;
+# (no --report: the report keys a Table II row by the variant's axes, so the blocks would pool into one ON row;
 # docs/learning.md reads each run's result.json and metrics.jsonl, and `sslbench evaluate RUN --sim --attempts 200`)
 description: "Online ON pilots (docs/learning.md section 4): recipes/online.yaml's ON with critic lr 3e-4, and with 60 and 120 bins"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
