@@ -37,7 +37,11 @@ def test_paired_test_pairs_by_seed_only():
     a = {0: 1.0, 1: 2.0, 2: 3.0, 7: 100.0}
     b = {0: 0.5, 1: 1.0, 2: 1.5, 9: 0.1}  # seeds 7 and 9 have no partner
     t = stats.paired_test(a, b, log=True)
-    assert t.seeds == [0, 1, 2] and t.diff == pytest.approx(math.log(2)) and t.p == 0.0  # ratio 2 on every seed
+    assert t.seeds == [0, 1, 2] and t.diff == pytest.approx(math.log(2))  # ratio 2 on every seed
+    assert t.p == pytest.approx(0.25)  # no spread for a t-test: the exact sign test of 3 seeds, 2 / 2**3
+    two = stats.paired_test({0: 0.2, 1: 0.3}, {0: 0.1, 1: 0.2}, log=False)  # +0.1 on both seeds (a BCR, say)
+    assert two.diff == pytest.approx(0.1) and two.p == pytest.approx(0.5)  # not p = 0: two seeds cannot decide
+    assert stats.one_sample_test([0.1, 0.1, 0.1, 0.1, 0.1]).p == pytest.approx(0.0625)
     near = stats.paired_test({0: 0.3, 1: 0.4}, {0: 0.3 * (1 + 1e-15), 1: 0.4 * (1 + 2e-15)}, log=True)
     assert near.p == 1.0  # rounding-level differences are not an effect
     assert t.effect()[0] == pytest.approx(100.0)  # +100 %: twice the geometric mean

@@ -4,7 +4,8 @@
   three values can only reshuffle them), a BCa bootstrap (scipy.stats.bootstrap, fixed seed) for n >= 5.
 - ``paired_test``: a paired t-test (scipy.stats.ttest_rel) of two cells over the seeds both have, on the
   log scale for MSE-like metrics (a ratio: runs of one seed are correlated across cells, so pairing removes
-  the seed's share of the spread) or the raw scale for rates.
+  the seed's share of the spread) or the raw scale for rates. The same difference on every seed leaves a
+  t-test no spread: its p is then the exact sign test's (scipy.stats.binomtest), 2 / 2**n, not 0.
 - ``holm``: Holm's step-down adjustment (as statsmodels.stats.multitest.multipletests computes it).
 - ``seeds_for_power``: seeds a paired t-test needs for 80% power at the observed standardised effect
   (statsmodels.stats.power.TTestPower: a paired test is a one-sample test of the differences).
@@ -152,14 +153,25 @@ def paired_test(a: dict[int, float], b: dict[int, float], log: bool, level: floa
     if np.max(np.abs(d)) <= IDENTICAL_TOL * scale:  # equal up to rounding: no evidence of a difference
         return Paired(len(seeds), seeds, log, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, mean_a, mean_b)
     sd = float(np.std(d, ddof=1))
-    if sd <= IDENTICAL_TOL * scale:  # the same difference on every seed: no spread to test against
+    if sd <= IDENTICAL_TOL * scale:  # the same difference on every seed: no spread for a t-test
         diff = float(np.mean(d))
-        return Paired(len(seeds), seeds, log, diff, diff, diff, 0.0, math.copysign(math.inf, diff), 0.0,
-                      mean_a, mean_b)
+        return Paired(len(seeds), seeds, log, diff, diff, diff, _sign_test_p(len(seeds)),
+                      math.copysign(math.inf, diff), 0.0, mean_a, mean_b)
     res = stats.ttest_rel(xa, xb)
     ci = res.confidence_interval(confidence_level=level)
     return Paired(len(seeds), seeds, log, float(np.mean(d)), float(ci.low), float(ci.high), float(res.pvalue),
                   float(res.statistic), sd, mean_a, mean_b)
+
+
+def _sign_test_p(n: int) -> float:
+    """Two-sided p of ``n`` paired differences that all have one sign and one size (a t-test has no spread).
+
+    The exact sign test (scipy.stats.binomtest): 2 / 2**n, so 0.5 at two seeds and 0.0625 at five; a
+    difference seen on every seed is evidence only as far as the seeds' count allows, never p = 0.
+    """
+    from scipy import stats  # noqa: PLC0415
+
+    return float(stats.binomtest(n, n, 0.5).pvalue)
 
 
 def _usable(v, log: bool) -> bool:
@@ -177,7 +189,7 @@ def one_sample_test(d, level: float = LEVEL) -> Paired | None:
     scale = max(1.0, float(np.max(np.abs(d))))
     if sd <= IDENTICAL_TOL * scale:
         diff = float(np.mean(d))
-        p = 1.0 if abs(diff) <= IDENTICAL_TOL * scale else 0.0
+        p = 1.0 if abs(diff) <= IDENTICAL_TOL * scale else _sign_test_p(len(d))
         return Paired(len(d), [], True, diff, diff, diff, p, 0.0, 0.0, math.nan, math.nan)
     res = stats.ttest_1samp(d, 0.0)
     ci = res.confidence_interval(confidence_level=level)
