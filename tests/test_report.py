@@ -260,6 +260,49 @@ def test_user_errors_write_nothing(tmp_path):
     assert not out.exists()
 
 
+def test_a_rewritten_report_leaves_no_stale_files(tmp_path):
+    """Writing a report over an older one removes what the older wrote and the newer does not (here Table II,
+    once its online runs are gone), and keeps what it did not write (a metric report beside it, a note)."""
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    make_run(runs, "on-s0", ssl(), 0, 1e-3, run_json=False)
+    make_run(runs, "on-s1", ssl(), 1, 2e-3, run_json=False)
+    make_online(runs, "online-on-0", ssl(), 0, 0.6, 0.5)
+    first = {Path(f) for f in write_report(runs, out, figures=False)["files"]}
+    assert any(f.name == "table2.md" for f in first) and any(f.name == "table1.md" for f in first)
+    (out / "metric-x").mkdir()
+    (out / "metric-x" / "report.md").write_text("another report")
+    (out / "notes.txt").write_text("mine")
+    shutil.rmtree(runs / "online-on-0")
+    second = {Path(f) for f in write_report(runs, out, figures=False)["files"]}
+    assert not any(f.name == "table2.md" for f in second) and any(f.name == "table1.md" for f in second)
+    assert all(p.is_file() or any(p.iterdir()) for p in out.rglob("*"))  # no empty folder left behind
+    left = {p for p in out.rglob("*") if p.is_file()}
+    assert left == second | {out / "metric-x" / "report.md", out / "notes.txt", out / ".report-files"}
+    assert len((out / ".report-files").read_text().splitlines()) == len(second)
+
+
+def test_runs_of_two_settings_in_one_cell_are_refused(tmp_path):
+    """Two grid blocks that differ only in ``train:`` (here the epochs) have the same cell key; averaging them
+    as seeds of one cell would be wrong, so the report names the key they differ in and writes nothing."""
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    make_run(runs, "on-e4-s0", ssl(), 0, 1e-3, epochs=4)
+    make_run(runs, "on-e4-s1", ssl(), 1, 1e-3, epochs=4)
+    assert len(load_runs(runs).runs) == 2  # seeds and devices may differ within a cell
+    make_run(runs, "on-e8-s2", ssl(), 2, 1e-3, epochs=8)
+    with pytest.raises(UserError, match=r"mix settings in one cell: .*differ in epochs \(4 vs 8\)"):
+        write_report(runs, out)
+    assert not out.exists()
+    other = tmp_path / "ssl"  # an SSL option outside the cell key (FixMatch's unlabeled weight) is a setting too
+    make_run(other, "fi-s0", ssl("fixmatch"), 0, 1e-3)
+    make_run(other, "fi-s1", {**ssl("fixmatch"), "unlabeled_weight": 0.5}, 1, 1e-3)
+    with pytest.raises(UserError, match="differ in ssl.unlabeled_weight"):
+        load_runs(other)
+    on = tmp_path / "on"  # ON ignores every SSL option: its runs may differ there
+    make_run(on, "on-s0", ssl(), 0, 1e-3)
+    make_run(on, "on-s1", {**ssl(), "unlabeled_weight": 0.5}, 1, 1e-3)
+    assert len(load_runs(on).runs) == 2
+
+
 def test_runner_recipe_expansion(tmp_path):
     """With the runner's recipe module, the expected seeds come per cell from the expanded grid."""
     pytest.importorskip("sslbench.runner.recipe")
@@ -355,15 +398,22 @@ def test_finding_lower_bound():
     wobble = [(1.0, 1.1, 0.9), (1.05, 0.95, 1.0), (0.97, 1.0, 1.04), (1.0, 0.92, 1.06)]
     stable = [r for lb in (0.7, 0.9) for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
               for r in _seeded(_sc(a, b, lb), 0.1e-3, wobble[i])]
+    own = (1.0, 1.08, 0.95)  # tau_lb 0.5's own noise per seed (a permutation of the wobbles averages out)
+    noisy = lambda w: tuple(x * o for x, o in zip(w, own))  # noqa: E731
     diverging = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
-                 for r in _seeded(_sc(a, b, 0.5), 5e-3, wobble[3 - i])]
+                 for r in _seeded(_sc(a, b, 0.5), 5e-3, noisy(wobble[3 - i]))]
     f = finding_lower_bound(cells_of(stable + diverging))
     assert f.status == "reproduced" and f.p < 0.05 and "over 3 seeds" in f.test and "4 such groups" in f.test
     assert "diverged runs: 0 of 12 at tau_lb 0.5, 0 of 24 at 0.7/0.9" in f.detail
-    # 0.5 lower than 0.7/0.9 on every seed: contradicted
+    # 0.5 lower than 0.7/0.9 on every seed (by a ratio that varies a little): contradicted
     lower = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
-             for r in _seeded(_sc(a, b, 0.5), 0.05e-3, wobble[i])]
+             for r in _seeded(_sc(a, b, 0.5), 0.05e-3, noisy(wobble[i]))]
     assert finding_lower_bound(cells_of(stable + lower)).status == "contradicted"
+    # the same ratio on every seed leaves a t-test no spread: 3 seeds of one sign are p = 0.25, not 0
+    exact = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
+             for r in _seeded(_sc(a, b, 0.5), 0.05e-3, wobble[i])]
+    f = finding_lower_bound(cells_of(stable + exact))
+    assert f.status == "inconclusive" and f.p == pytest.approx(0.25)
     # 0.5 the same as 0.7/0.9 up to noise: inconclusive
     same = [r for i, (a, b) in enumerate([(0, 0), (1, 0), (0, 1), (1, 1)])
             for r in _seeded(_sc(a, b, 0.5), 0.1e-3, wobble[(i + 1) % 4])]
@@ -472,7 +522,7 @@ def test_online_order_finding_and_marks(tmp_path):
         for seed in range(3):
             # the seed shifts every variant alike; a little own noise per variant
             make_online(runs, f"{name}-{seed}", s, seed, sr + (0.05, -0.04, 0.0)[seed] + 0.003 * wobble[i] * seed,
-                        0.4 + 0.1 * i)
+                        0.4 + 0.1 * i + wobble[i] * seed)
     summary = write_report(runs, tmp_path / "out", figures=False)
     sr = next(f for f in summary["findings"] if f["number"] == "T2-SR")
     assert sr["status"] == "reproduced" and sr["p"] < 0.05 and "intersection-union" in sr["test"]
@@ -481,6 +531,16 @@ def test_online_order_finding_and_marks(tmp_path):
     assert "<sup>+</sup>" in fl and "**80.3 [69.1, 91.5]**" in fl  # better than ON; best and significantly above FlexMatch
     comps = pd.read_csv(tmp_path / "out" / "table2_comparisons.csv")
     assert set(comps.metric) == {"success_rate", "bin_completion_rate"} and (comps.verdict == "better").all()
+    # a BCR that is higher by the same amount on every seed leaves a t-test no spread: 3 seeds are p = 0.25
+    shutil.rmtree(runs)
+    for i, (name, s, sr) in enumerate(variants):
+        for seed in range(3):
+            make_online(runs, f"{name}-{seed}", s, seed, sr + (0.05, -0.04, 0.0)[seed] + 0.003 * wobble[i] * seed,
+                        0.4 + 0.1 * i)
+    write_report(runs, tmp_path / "exact", figures=False)
+    comps = pd.read_csv(tmp_path / "exact" / "table2_comparisons.csv")
+    bcr = comps[comps.metric == "bin_completion_rate"]
+    assert np.allclose(bcr.p, 0.25) and bcr.verdict.isna().all()
 
 
 def test_online_curves_start_at_a_full_window(tmp_path):

@@ -522,7 +522,28 @@ def save_report(rep: Report, out_dir, formats=FORMATS, figures: bool = True) -> 
     for rel, data in sorted(files.items()):
         write_bytes(out / rel, data)
         written.append(out / rel)
+    _remove_stale(out, set(files))
     return written
+
+
+MANIFEST = ".report-files"  # what the last report written here wrote, one relative path a line
+
+
+def _remove_stale(out: Path, files: set[str]) -> None:
+    """Remove what the previous report in ``out`` wrote and this one did not (a figure of a cell now gone, a
+    table of runs no longer there), then record this report's files. Only a report's own files go: other
+    reports in subfolders (``metric-*``) and files a person put there stay."""
+    manifest = out / MANIFEST
+    before = set(manifest.read_text().splitlines()) if manifest.is_file() else set()
+    for rel in sorted(before - files):
+        path = out / rel
+        if rel and not Path(rel).is_absolute() and ".." not in Path(rel).parts and path.is_file():
+            path.unlink()
+            for parent in path.parents:  # a folder the old report made and nothing else uses
+                if parent == out or any(parent.iterdir()):
+                    break
+                parent.rmdir()
+    write_bytes(manifest, "".join(f"{rel}\n" for rel in sorted(files)).encode())
 
 
 def write_report(runs_dir, out_dir, recipe_path=None, formats=FORMATS, figures: bool = True,

@@ -189,7 +189,52 @@ def load_runs(runs_dir: str | os.PathLike) -> RunSet:
         extra = f" ({len(incomplete)} incomplete, {len(unreadable)} unreadable)" if incomplete or unreadable else ""
         raise UserError(f"no finished runs in {str(root)!r}: expected directories with result.json and config.json{extra}")
     runs.sort(key=lambda r: (r.kind, sort_key(r.key), r.seed, str(r.path)))
+    _refuse_mixed_settings(runs, root)
     return RunSet(root, runs, incomplete, unreadable)
+
+
+# What may differ between the runs of one cell: the seed, and where or how fast a run ran.
+_PER_RUN = frozenset({"seed", "device", "threads", "tracking"})
+_IN_KEY = frozenset({"variant", "tau", "tau_lb", "soft", "contextual", "topk"})
+
+
+def _setting(run: Run) -> dict[str, Any]:
+    """A run's config flattened to dotted keys, less what may differ within a cell and what its key holds."""
+    out: dict[str, Any] = {}
+
+    def walk(obj: dict, prefix: str) -> None:
+        for k, v in obj.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            else:
+                out[f"{prefix}{k}"] = v
+
+    config = {k: v for k, v in run.config.items() if k not in _PER_RUN and k != "ssl" and k != "train_size"}
+    walk(config, "")
+    if run.key.method != "on":  # ON ignores every SSL option
+        walk({k: v for k, v in (run.config.get("ssl") or {}).items() if k not in _IN_KEY}, "ssl.")
+    return out
+
+
+def _refuse_mixed_settings(runs: list[Run], root: Path) -> None:
+    """One cell of a table is one setting over seeds: runs whose configs differ in more than the cell's key
+    (two grid blocks that differ only in ``train:``, say, or runs of two recipes in one directory) would be
+    averaged as seeds of one cell, so the report refuses them, naming a key they differ in."""
+    first: dict[tuple[str, CellKey], tuple[Run, dict]] = {}
+    for run in runs:
+        setting = _setting(run)
+        seen = first.setdefault((run.kind, run.key), (run, setting))
+        if seen[0] is run:
+            continue
+        other, other_setting = seen
+        differ = sorted(k for k in set(setting) | set(other_setting) if setting.get(k) != other_setting.get(k))
+        if differ:
+            k = differ[0]
+            more = f" (and {len(differ) - 1} more)" if len(differ) > 1 else ""
+            raise UserError(
+                f"runs under {str(root)!r} mix settings in one cell: {other.path.relative_to(root)} and "
+                f"{run.path.relative_to(root)} differ in {k}{more} ({other_setting.get(k)!r} vs {setting.get(k)!r}); "
+                "report each setting's runs from a directory of their own")
 
 
 def sort_key(key: CellKey) -> tuple:
