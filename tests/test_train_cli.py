@@ -94,3 +94,16 @@ def test_pretrain_needs_ground_truth(data, tmp_path):
     r = CliRunner().invoke(app, ["pretrain", str(data / "gt.zarr"), "--epochs", "1", "--out", str(tmp_path / "p.pt"),
                                  "--config", str(data / "tiny.yaml"), "--quiet"])
     assert isinstance(r.exception, UserError) and "augment" in str(r.exception)
+
+
+def test_train_refuses_an_empty_eval_split(tmp_path):
+    """A run scores itself on its eval split every epoch: without one it used to report 'diverged' at epoch 1."""
+    ds = tmp_path / "noeval.zarr"
+    make_synthetic_dataset(ds, episodes=4, attempts_per_episode=3, resolution=16, seed=0)
+    make_split(ds, train=6, eval=0, seed=0, negatives_per_image=2)
+    out = tmp_path / "never"
+    proc = subprocess.run([sys.executable, "-c", "from sslbench.cli import main; main()", "train", str(ds),
+                           "--out", str(out), "--epochs", "1"], capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr
+    assert "eval split 'eval' is empty" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in proc.stderr and not out.exists()

@@ -152,6 +152,9 @@ def open_run(cfg: TrainConfig, out_dir: str | Path, load_split=None) -> "Run | d
     n = int(train_split.states.shape[0])
     if n == 0:
         raise UserError(f"{cfg.data}: split {cfg.train_split!r} is empty")
+    if int(eval_split.states.shape[0]) == 0:  # a run scores itself on it every epoch
+        raise UserError(f"{cfg.data}: eval split {cfg.eval_split!r} is empty; a run is scored on it each epoch "
+                        "(give it attempts with `sslbench dataset split --eval N`, or name another split as eval_split)")
     resolved = cfg.model_dump(mode="json")
     _check_same_run(out, resolved)
 
