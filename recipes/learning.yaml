@@ -3,7 +3,7 @@
 # truth with a constant map's; the 32x32 rows on 32x32 grasps) and in closed loop on the same 200 held-out online
 # attempts (beside the heuristic and random policies). Its time on 2 cores is in docs/learning.md (the shared warm start is made first when missing):
 #   sslbench study recipes/learning.yaml --runs-dir runs/learning --out reports/learning --workers 2
-description: "Learning study: known-answer checks, the warm start (its seeds, without augmentation, narrower, at 32x32), sparse training from scratch, fine-tuning both heads or the critic alone at 60-3000 grasps, its learning rate, the collection policy's success rate, 32 vs 64"
+description: "Learning study: known-answer checks, the warm start (its seeds, without augmentation, narrower, at 32x32), sparse training from scratch, fine-tuning both heads or the critic alone at 60-3000 grasps, its training steps and learning rate, the collection policy's success rate, 32 vs 64"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -133,6 +133,17 @@ settings:
     note: "as n60, 600 grasps"
     seeds: [0, 1]
     train: {data: online64, train_size: 600, init: runs/warm-start-64/pretrain.pt, epochs: 6,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+  # training steps at 600 grasps: a third and three times n600's 6 epochs (300 / 900 / 2,700 steps at batch 4)
+  - name: on-warm-critic-n600-epochs2
+    note: "as n600, 2 epochs"
+    seeds: [0, 1]
+    train: {data: online64, train_size: 600, init: runs/warm-start-64/pretrain.pt, epochs: 2,
+            optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
+  - name: on-warm-critic-n600-epochs18
+    note: "as n600, 18 epochs"
+    seeds: [0, 1]
+    train: {data: online64, train_size: 600, init: runs/warm-start-64/pretrain.pt, epochs: 18,
             optim: {lr: 3.0e-4, actor_lr: 0.0}, augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}}
   - name: on-warm-critic-n1000
     note: "as n60, 1000 grasps"

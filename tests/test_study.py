@@ -157,25 +157,20 @@ def test_shipped_learning_study_loads_and_shares_the_warm_start():
         assert sp.train >= max(t["train_size"] for t in train.values() if t["data"] == name)
 
 
-def test_shipped_training_steps_study_is_paired_with_the_learning_study():
-    """docs/studies/critic-steps.yaml varies only the epochs of the learning study's critic at 600 grasps, on the
-    same warm start, data, eval grasps and closed-loop attempts, so its rows compare with recipes/learning.yaml's."""
+def test_learning_study_training_steps_rows_differ_only_in_epochs():
+    """The steps rows of recipes/learning.yaml vary only the epochs of the critic at 600 grasps (same warm start,
+    data and seeds), so the three compare pairwise by seed."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     learning = load_study(root / "recipes" / "learning.yaml")
-    steps = load_study(root / "docs" / "studies" / "critic-steps.yaml")
-    assert steps.pretrain == learning.pretrain and steps.evaluation == learning.evaluation
-    assert steps.datasets["online64"] == learning.datasets["online64"]
-    reference = next(s for s in learning.settings if s.name == "on-warm-critic-n600")
-    rows = {s.name: s for s in steps.settings if s.kind == "train"}
-    warm = next(s for s in learning.settings if s.name == "warm-start")
-    assert [s.checkpoint for s in steps.settings if s.kind == "checkpoint"] == [warm.checkpoint]
-    assert rows["on-warm-critic-n600"].train == reference.train and rows["on-warm-critic-n600"].seeds == reference.seeds
-    epochs = set()
-    for s in rows.values():
+    rows = {s.name: s for s in learning.settings if s.kind == "train"}
+    reference = rows["on-warm-critic-n600"]
+    epochs = {}
+    for name in ("on-warm-critic-n600-epochs2", "on-warm-critic-n600", "on-warm-critic-n600-epochs18"):
+        s = rows[name]
         others = {k: v for k, v in s.train.items() if k != "epochs"}
-        assert others == {k: v for k, v in reference.train.items() if k != "epochs"}, s.name
-        assert s.seeds == reference.seeds, s.name
-        epochs.add(s.train["epochs"])
-    assert epochs == {2, 6, 18}
+        assert others == {k: v for k, v in reference.train.items() if k != "epochs"}, name
+        assert s.seeds == reference.seeds, name
+        epochs[name] = s.train["epochs"]
+    assert list(epochs.values()) == [2, 6, 18]
