@@ -287,7 +287,7 @@ def test_runs_of_two_settings_in_one_cell_are_refused(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "out"
     make_run(runs, "on-e4-s0", ssl(), 0, 1e-3, epochs=4)
     make_run(runs, "on-e4-s1", ssl(), 1, 1e-3, epochs=4)
-    assert len(load_runs(runs).runs) == 2  # seeds and devices may differ within a cell
+    assert len(build_report(runs, figures=False).runs.runs) == 2  # seeds and devices may differ within a cell
     make_run(runs, "on-e8-s2", ssl(), 2, 1e-3, epochs=8)
     with pytest.raises(UserError, match=r"mix settings in one cell: .*differ in epochs \(4 vs 8\)"):
         write_report(runs, out)
@@ -296,11 +296,17 @@ def test_runs_of_two_settings_in_one_cell_are_refused(tmp_path):
     make_run(other, "fi-s0", ssl("fixmatch"), 0, 1e-3)
     make_run(other, "fi-s1", {**ssl("fixmatch"), "unlabeled_weight": 0.5}, 1, 1e-3)
     with pytest.raises(UserError, match="differ in ssl.unlabeled_weight"):
-        load_runs(other)
+        build_report(other, figures=False)
     on = tmp_path / "on"  # ON ignores every SSL option: its runs may differ there
     make_run(on, "on-s0", ssl(), 0, 1e-3)
     make_run(on, "on-s1", {**ssl(), "unlabeled_weight": 0.5}, 1, 1e-3)
-    assert len(load_runs(on).runs) == 2
+    assert len(build_report(on, figures=False).runs.runs) == 2
+    moved = tmp_path / "moved"  # the same run made in another checkout: other absolute paths, one setting
+    make_run(moved, "on-s0", ssl(), 0, 1e-3)
+    make_run(moved, "on-s1", ssl(), 1, 1e-3)
+    cfg = json.loads((moved / "on-s1" / "config.json").read_text())
+    (moved / "on-s1" / "config.json").write_text(json.dumps({**cfg, "data": "/elsewhere/x", "init": "/elsewhere/w.pt"}))
+    assert len(build_report(moved, figures=False).runs.runs) == 2
 
 
 def test_runner_recipe_expansion(tmp_path):

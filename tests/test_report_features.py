@@ -25,7 +25,8 @@ def run(root: Path, name: str, s: dict, seed: int, mse: float, *, train_size=500
     """A run directory; eval MSE per epoch falls to ``mse``; ``val`` (per epoch) adds val_mse."""
     d = root / name
     d.mkdir(parents=True)
-    (d / "config.json").write_text(json.dumps({"data": "d", "train_size": train_size, "seed": seed, "ssl": s}))
+    (d / "config.json").write_text(json.dumps({"data": "d", "train_size": train_size, "seed": seed, "ssl": s,
+                                               "epochs": epochs}))
     rows = lines or [{"epoch": e, "eval_mse": mse * (epochs + 1 - e), "eval_mse_attempts": 2 * mse * (epochs + 1 - e)}
                      for e in range(1, epochs + 1)]
     if val is not None:
@@ -53,7 +54,7 @@ def grid(root: Path, recipe="r1", data="fp-1", scale=1.0, **kw) -> None:
 def test_mixed_recipes_are_reported_per_group(tmp_path):
     runs = tmp_path / "runs"
     grid(runs / "a", recipe="r1")
-    grid(runs / "b", recipe="r2", scale=10.0)  # another recipe: ten times the MSE
+    grid(runs / "b", recipe="r2", scale=10.0, epochs=5)  # another recipe: ten times the MSE, other epochs
     out = tmp_path / "out"
     summary = write_report(runs, out, figures=False)
     assert summary["groups"] == ["recipe-r1_data-fp-1", "recipe-r2_data-fp-1"]

@@ -42,6 +42,8 @@ def test_paired_test_pairs_by_seed_only():
     two = stats.paired_test({0: 0.2, 1: 0.3}, {0: 0.1, 1: 0.2}, log=False)  # +0.1 on both seeds (a BCR, say)
     assert two.diff == pytest.approx(0.1) and two.p == pytest.approx(0.5)  # not p = 0: two seeds cannot decide
     assert stats.one_sample_test([0.1, 0.1, 0.1, 0.1, 0.1]).p == pytest.approx(0.0625)
+    assert math.isnan(two.low) and math.isnan(two.high)  # no t-interval without spread
+    assert stats.seeds_for_power(two.dz) == 6  # the sign test needs 2 / 2**n < 0.05
     near = stats.paired_test({0: 0.3, 1: 0.4}, {0: 0.3 * (1 + 1e-15), 1: 0.4 * (1 + 2e-15)}, log=True)
     assert near.p == 1.0  # rounding-level differences are not an effect
     assert t.effect()[0] == pytest.approx(100.0)  # +100 %: twice the geometric mean

@@ -257,7 +257,8 @@ def comparisons_table(on: list[Comparison], near: dict[str, list[Comparison]], m
             if metric.log else f"difference of means in {metric.unit or 'the metric units'}")
     caption = (f"Paired comparisons on {metric.title()} ({metric.better}): each cell against ON at its train size, "
                "and each axis level against the neighbouring level with every other setting equal, over the seeds "
-               f"both cells have (paired t-test{' on log values' if metric.log else ''}, scipy.stats.ttest_rel). "
+               f"both cells have (paired t-test{' on log values' if metric.log else ''}, scipy.stats.ttest_rel; the "
+               "exact sign test where every seed shows the same difference). "
                f"Effect: {what}, with its 95% CI. p (Holm): adjusted within each family (vs ON; one per axis). "
                f"Neighbour comparisons significant after adjustment, per axis: {counts or 'none compared'}; only "
                "those are listed here, all of them are in comparisons.csv.")

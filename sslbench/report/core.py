@@ -29,7 +29,7 @@ from sslbench.report import online as onl
 from sslbench.report import paper as pap
 from sslbench.report import tables as tab
 from sslbench.report.render import Table, latex_document, to_latex, to_markdown
-from sslbench.report.runs import RecipeInfo, RunSet, expected_seeds, load_runs, read_recipe
+from sslbench.report.runs import RecipeInfo, RunSet, expected_seeds, load_runs, read_recipe, refuse_mixed_settings
 
 FORMATS = ("markdown", "latex", "csv")
 FIGURE_NAMES = {
@@ -225,6 +225,8 @@ def build_report(runs_dir, recipe_path=None, figures: bool = True, metric: str =
     runs = load_runs(runs_dir)
     recipe = read_recipe(recipe_path) if recipe_path else None
     groups = group_runs(runs)
+    for group in groups.values():
+        refuse_mixed_settings(group.runs, runs.runs_dir)
     if len(groups) == 1:
         return _build(runs, recipe, figures, metric)
     parts = {name: _build(rs, recipe, figures, metric, strict_metric=False) for name, rs in groups.items()}

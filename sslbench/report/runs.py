@@ -189,12 +189,13 @@ def load_runs(runs_dir: str | os.PathLike) -> RunSet:
         extra = f" ({len(incomplete)} incomplete, {len(unreadable)} unreadable)" if incomplete or unreadable else ""
         raise UserError(f"no finished runs in {str(root)!r}: expected directories with result.json and config.json{extra}")
     runs.sort(key=lambda r: (r.kind, sort_key(r.key), r.seed, str(r.path)))
-    _refuse_mixed_settings(runs, root)
     return RunSet(root, runs, incomplete, unreadable)
 
 
-# What may differ between the runs of one cell: the seed, and where or how fast a run ran.
-_PER_RUN = frozenset({"seed", "device", "threads", "tracking"})
+# What may differ between the runs of one cell: the seed, where or how fast a run ran, and the paths of its
+# dataset and warm start (a run directory made in another checkout is the same run; the recipe hash and the
+# dataset fingerprint, by which the report groups runs first, say whether the contents are the same).
+_PER_RUN = frozenset({"seed", "device", "threads", "tracking", "data", "init"})
 _IN_KEY = frozenset({"variant", "tau", "tau_lb", "soft", "contextual", "topk"})
 
 
@@ -216,10 +217,10 @@ def _setting(run: Run) -> dict[str, Any]:
     return out
 
 
-def _refuse_mixed_settings(runs: list[Run], root: Path) -> None:
-    """One cell of a table is one setting over seeds: runs whose configs differ in more than the cell's key
-    (two grid blocks that differ only in ``train:``, say, or runs of two recipes in one directory) would be
-    averaged as seeds of one cell, so the report refuses them, naming a key they differ in."""
+def refuse_mixed_settings(runs: list[Run], root: Path) -> None:
+    """One cell of a table is one setting over seeds: runs of one recipe and dataset (one group of the report)
+    whose configs differ in more than the cell's key (two grid blocks that differ only in ``train:``, say)
+    would be averaged as seeds of one cell, so the report refuses them, naming a key they differ in."""
     first: dict[tuple[str, CellKey], tuple[Run, dict]] = {}
     for run in runs:
         setting = _setting(run)

@@ -155,8 +155,8 @@ def paired_test(a: dict[int, float], b: dict[int, float], log: bool, level: floa
     sd = float(np.std(d, ddof=1))
     if sd <= IDENTICAL_TOL * scale:  # the same difference on every seed: no spread for a t-test
         diff = float(np.mean(d))
-        return Paired(len(seeds), seeds, log, diff, diff, diff, _sign_test_p(len(seeds)),
-                      math.copysign(math.inf, diff), 0.0, mean_a, mean_b)
+        return Paired(len(seeds), seeds, log, diff, math.nan, math.nan, _sign_test_p(len(seeds)),
+                      math.copysign(math.inf, diff), 0.0, mean_a, mean_b)  # no t-interval without spread
     res = stats.ttest_rel(xa, xb)
     ci = res.confidence_interval(confidence_level=level)
     return Paired(len(seeds), seeds, log, float(np.mean(d)), float(ci.low), float(ci.high), float(res.pvalue),
@@ -190,7 +190,8 @@ def one_sample_test(d, level: float = LEVEL) -> Paired | None:
     if sd <= IDENTICAL_TOL * scale:
         diff = float(np.mean(d))
         p = 1.0 if abs(diff) <= IDENTICAL_TOL * scale else _sign_test_p(len(d))
-        return Paired(len(d), [], True, diff, diff, diff, p, 0.0, 0.0, math.nan, math.nan)
+        ci = (diff, diff) if p == 1.0 else (math.nan, math.nan)
+        return Paired(len(d), [], True, diff, *ci, p, 0.0, 0.0, math.nan, math.nan)
     res = stats.ttest_1samp(d, 0.0)
     ci = res.confidence_interval(confidence_level=level)
     return Paired(len(d), [], True, float(np.mean(d)), float(ci.low), float(ci.high), float(res.pvalue),
@@ -224,8 +225,8 @@ def seeds_for_power(dz: float, alpha: float = ALPHA, power: float = POWER) -> in
     from statsmodels.stats.power import TTestPower  # noqa: PLC0415
 
     dz = abs(dz)
-    if not math.isfinite(dz):
-        return 2
+    if not math.isfinite(dz):  # no spread: the sign test decides, and needs 2 / 2**n < alpha
+        return next(n for n in range(2, 64) if _sign_test_p(n) < alpha)
     if dz == 0:
         return None
     n = np.arange(2, MAX_SEEDS + 1)
