@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -315,3 +316,50 @@ def test_attributes_of_two_handles_do_not_overwrite_each_other(tmp_path):
     first.set_attr("runner", True)
     back = DatasetStore.open(tmp_path / "ds")
     assert back.get_attr("ingest") == [1] and back.get_attr("runner") is True and back.num_episodes == 2
+
+
+def test_append_episodes_equals_appending_one_at_a_time(tmp_path):
+    rng = np.random.default_rng(7)
+    episodes = [random_episode(rng, f"ep{k}", attempts=k + 1, gt=True) for k in range(3)]
+    one = new_store(tmp_path, name="one")
+    for ep in episodes:
+        one.append_episode(ep)
+    batch = new_store(tmp_path, name="batch")
+    assert batch.append_episodes(episodes[:2], user_attrs={"x": 1}) == range(0, 3)
+    assert batch.append_episodes(episodes[2:]) == range(3, 6)
+    assert batch.fingerprint() == one.fingerprint()
+    back = DatasetStore.open(tmp_path / "batch")
+    assert back.get_attr("x") == 1 and back.num_episodes == 3
+    assert list(back.column("first", "episodes")) == [0, 1, 3]
+    assert list(back.column("episode")) == [0, 1, 1, 2, 2, 2]
+    np.testing.assert_array_equal(back.attempt(5).gt_q, episodes[2].attempts[2].gt_q)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ("duplicate", "already in"),
+    ("gt", "lacks gt_q but the dataset's earlier attempts have it"),
+    ("shape", "attempt 0"),
+])
+def test_a_bad_episode_in_a_batch_writes_none_of_it(tmp_path, bad, match):
+    rng = np.random.default_rng(8)
+    store = new_store(tmp_path)
+    store.append_episode(random_episode(rng, "ep0", gt=True))
+    fingerprint = store.fingerprint()
+    second = random_episode(rng, "ep1", gt=True)
+    third = {"duplicate": random_episode(rng, "ep1", gt=True), "gt": random_episode(rng, "ep2"),
+             "shape": random_episode(rng, "ep2", gt=True)}[bad]
+    if bad == "shape":
+        third.attempts[0] = dataclasses.replace(third.attempts[0], color=np.zeros((3, 3, 3), np.uint8))
+    with pytest.raises(UserError, match=match):
+        store.append_episodes([second, third])
+    back = DatasetStore.open(tmp_path / "ds")
+    assert back.fingerprint() == fingerprint and not back.has_episode("ep1")
+    assert not any("rows past" in line for line in validate_store(back))
+
+
+def test_a_batch_into_an_empty_store_must_agree_on_ground_truth(tmp_path):
+    rng = np.random.default_rng(9)
+    store = new_store(tmp_path)
+    with pytest.raises(UserError, match="ep1.*lacks gt_q"):
+        store.append_episodes([random_episode(rng, "ep0", gt=True), random_episode(rng, "ep1")])
+    assert DatasetStore.open(tmp_path / "ds").num_attempts == 0

@@ -383,3 +383,43 @@ def test_attempt_without_its_frame_is_counted_as_lost(tmp_path):
     report = ingest_logs([tmp_path / "bad.mcap"], tmp_path / "d", resolution=RES)
     assert report.attempts_dropped == 4, report.dropped
     log.close()
+
+
+def test_batches_of_any_size_give_the_same_store(tmp_path, monkeypatch):
+    from sslbench.ingest import core
+
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=5, attempts=3, gt=True)
+    whole = ingest_logs([path], tmp_path / "whole", resolution=RES)  # one append for the log
+    monkeypatch.setattr(core, "BATCH_BYTES", 1)  # one append per episode, written while the next is read
+    calls = []
+    real = DatasetStore.append_episodes
+    monkeypatch.setattr(DatasetStore, "append_episodes", lambda self, eps, **kw: calls.append(len(eps)) or real(self, eps, **kw))
+    each = ingest_logs([path], tmp_path / "each", resolution=RES)
+    assert calls == [1] * 5 and whole.attempts_added == each.attempts_added == 15
+    a, b = DatasetStore.open(tmp_path / "whole"), DatasetStore.open(tmp_path / "each")
+    assert a.fingerprint() == b.fingerprint()
+    assert a.get_attr("ingest") == b.get_attr("ingest")
+
+
+def test_an_episode_that_fails_keeps_the_episodes_before_it(tmp_path, monkeypatch):
+    from sslbench.ingest import core
+
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=4, attempts=2)
+    real = core.to_episode
+
+    def fail_third(raw, *args, **kw):
+        if raw.episode_id == "s0-e2":
+            raise UserError("s0-e2: cannot project")
+        return real(raw, *args, **kw)
+
+    monkeypatch.setattr(core, "to_episode", fail_third)
+    with pytest.raises(UserError, match="s0-e2"):
+        ingest_logs([path], tmp_path / "data", resolution=RES)
+    store = DatasetStore.open(tmp_path / "data")
+    assert [store.has_episode(f"s0-e{k}") for k in range(4)] == [True, True, False, False]
+    monkeypatch.undo()
+    again = ingest_logs([path], tmp_path / "data", resolution=RES)  # not recorded complete: the rest go in
+    assert again.attempts_added == 4 and again.logs[0].episodes_skipped == 2
+    assert DatasetStore.open(tmp_path / "data").num_episodes == 4

@@ -15,8 +15,8 @@ numcodecs' ``FixedScaleOffset`` filter; normals are the int8 ``round(127 n)`` th
 filter for them made a 900-attempt split load 2-3x slower; the array's attributes say how to read them).
 
 Crash safety: every file is replaced atomically (:class:`sslbench.dataset.zarrio.AtomicLocalStore`,
-on every zarr release), and ``append_episode`` checks everything first, then grows and writes each
-array, then writes the committed counts (``sslbench.committed`` in DATA/zarr.json) last, in one
+on every zarr release), and ``append_episode``/``append_episodes`` check everything first, then grow and write
+each array, then write the committed counts (``sslbench.committed`` in DATA/zarr.json) last, in one
 atomic replace: that is the commit. A process killed before it leaves arrays longer than the
 committed count; readers and ``validate`` trust only the committed counts, and the next writer
 trims the arrays back before it appends.
@@ -29,7 +29,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -337,14 +337,51 @@ class DatasetStore:
         ``user_attrs``: user attributes (as :meth:`set_attr`) to set in the same atomic write as the
         committed counts (ingest records its logs so). Returns the store indices of the new attempts.
         """
+        return self.append_episodes([ep], user_attrs)
+
+    def append_episodes(self, eps: Sequence[Episode], user_attrs: dict | None = None) -> range:
+        """Append several episodes in one write per array and one commit (all of them or none).
+
+        As :meth:`append_episode`, which it is for one episode; a batch costs about what one episode
+        does (each array is grown and written once), so ingest appends episodes in batches.
+        """
         self._require_append()
         user_attrs = self._json_attrs(user_attrs or {})
+        if not eps:
+            raise UserError("no episode to append")
+        n0, e0 = self.num_attempts, self.num_episodes
+        parts: list[tuple[dict, dict]] = []
+        has_gt: bool | None = None
+        batch_ids: set[str] = set()
+        n = n0
+        for i, ep in enumerate(eps):
+            attempts, episode, gt = self._episode_columns(ep, n, e0 + i, batch_ids, has_gt)
+            has_gt = gt
+            batch_ids.add(ep.episode_id)
+            parts.append((attempts, episode))
+            n += len(ep.attempts)
+        self._ensure_gt_arrays(bool(has_gt))
+        for group, start, index in (("attempts", n0, 0), ("episodes", e0, 1)):
+            for name in parts[0][index]:
+                values = np.concatenate([part[index][name] for part in parts])
+                _write_column(self._arrays(group)[name], start, values)
+        self._commit(user_changes=user_attrs, committed={"attempts": n, "episodes": e0 + len(eps)})
+        for ep in eps:
+            self._episode_ids.append(ep.episode_id)
+            self._episode_set.add(ep.episode_id)
+        return range(n0, n)
+
+    def _episode_columns(self, ep: Episode, n0: int, e0: int, batch_ids: set[str],
+                         batch_gt: bool | None) -> tuple[dict, dict, bool]:
+        """The checked attempt and episode columns of ``ep`` as the ``e0``-th episode from attempt ``n0``,
+        and whether it has ground truth. ``batch_ids``/``batch_gt``: the episodes before it in the same
+        append (their ids, and whether they have ground truth; None for the first)."""
         hw = self.shape
         st = self.meta.storage
         eid = ep.episode_id
         if not isinstance(eid, str) or not eid:
             raise UserError(f"episode_id must be a non-empty string, got {eid!r}")
-        if self.has_episode(eid):
+        if self.has_episode(eid) or eid in batch_ids:
             raise UserError(f"episode {eid!r} is already in {self.path}")
         where_ep = f"episode {eid!r}"
         checks.check_shape(where_ep, "background_color", ep.background_color, (*hw, 3), "uint8")
@@ -355,8 +392,8 @@ class DatasetStore:
             raise UserError(f"{where_ep}: has no attempts")
         for k, att in enumerate(ep.attempts):
             checks.check_attempt_shapes(f"{where_ep} attempt {k}", att, hw)
-        gt_q = self._gt_stack(ep, "gt_q")
-        gt_action = self._gt_stack(ep, "gt_action")
+        gt_q = self._gt_stack(ep, "gt_q", batch_gt)
+        gt_action = self._gt_stack(ep, "gt_action", batch_gt)
 
         def where(k: int) -> str:
             return f"{where_ep} attempt {k}"
@@ -386,9 +423,8 @@ class DatasetStore:
         if isinstance(scene_seed, bool) or not isinstance(scene_seed, (int, np.integer)):
             raise UserError(f"{where_ep}: scene_seed must be an integer, got {scene_seed!r}")
 
-        n0, e0, k = self.num_attempts, self.num_episodes, len(ep.attempts)
-        n1 = n0 + k
-        columns = {
+        k = len(ep.attempts)
+        attempts = {
             "color": color.transpose(0, 3, 1, 2),
             "height": height,
             "normals": (encode_normals(normals, st) if stored_normals is None else stored_normals).transpose(0, 3, 1, 2),
@@ -400,11 +436,9 @@ class DatasetStore:
             "extras": np.array(extras, dtype=object),
         }
         if gt_q is not None:
-            columns["gt_q"] = gt_q
-            columns["gt_action"] = gt_action.transpose(0, 3, 1, 2)
-        self._ensure_gt_arrays(gt_q is not None)
-        writes = [("attempts", name, n0, values) for name, values in columns.items()]
-        episode_columns = {
+            attempts["gt_q"] = gt_q
+            attempts["gt_action"] = gt_action.transpose(0, 3, 1, 2)
+        episode = {
             "id": np.array([eid], dtype=object),
             "scene_seed": np.array([int(scene_seed)], dtype=np.int64),
             "source_log": np.array([ep.source_log or ""], dtype=object),
@@ -413,22 +447,18 @@ class DatasetStore:
             "background_color": ep.background_color.transpose(2, 0, 1)[None],
             "background_height": np.asarray(ep.background_height, np.float32)[None],
         }
-        writes += [("episodes", name, e0, values) for name, values in episode_columns.items()]
-        for group, name, start, values in writes:
-            _write_column(self._arrays(group)[name], start, values)
-        self._commit(user_changes=user_attrs, committed={"attempts": n1, "episodes": e0 + 1})
-        self._episode_ids.append(eid)
-        self._episode_set.add(eid)
-        return range(n0, n1)
+        return attempts, episode, gt_q is not None
 
-    def _gt_stack(self, ep: Episode, name: str) -> np.ndarray | None:
-        """The episode's stacked ground-truth map ``name``, checking it is given for all attempts or none."""
+    def _gt_stack(self, ep: Episode, name: str, batch_gt: bool | None = None) -> np.ndarray | None:
+        """The episode's stacked ground-truth map ``name``, checking it is given for all attempts or none,
+        and as the dataset's earlier attempts (and those before it in the same append, ``batch_gt``) have it."""
         present = [getattr(a, name) is not None for a in ep.attempts]
         if any(present) and not all(present):
             k = present.index(False)
             raise UserError(f"episode {ep.episode_id!r} attempt {k}: {name} is missing while other attempts have it")
         has = all(present)
-        if self.num_attempts and has != (name in self._attempts):
+        earlier = (name in self._attempts) if self.num_attempts else batch_gt
+        if earlier is not None and has != earlier:
             state = "has" if has else "lacks"
             other = "have none" if has else "have it"
             raise UserError(f"episode {ep.episode_id!r}: {state} {name} but the dataset's earlier attempts {other}")

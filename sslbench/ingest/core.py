@@ -1,4 +1,4 @@
-"""``ingest_logs``: sslbench MCAP logs (or ROS 2 bags) into the dataset store, one episode at a time.
+"""``ingest_logs``: sslbench MCAP logs (or ROS 2 bags) into the dataset store, episodes in batches.
 
 For every complete episode: project its empty-bin frame and each attempt's frame into orthographic
 heightmaps (:mod:`sslbench.ingest.heightmap`), compute normals from the height, map the grasp to its
@@ -14,6 +14,7 @@ bad input raises :class:`UserError` (the CLI exits 2) before the failing episode
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import hashlib
 import os
 import queue
@@ -366,7 +367,6 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
     log = open_log(path, ros2_topics, bounds, tolerance_s, rectified)
     geo = target.geometry_for(log, resolution, bounds)
     projection = target.projection_for(log, normal_smoothing)
-    ids: list[str] = []
     task = bar.add(path.name, getattr(log, "expected_attempts", lambda: None)())
 
     def projected() -> Iterator[tuple[RawEpisode, object, list[Dropped]]]:
@@ -381,37 +381,118 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
                     ep = to_episode(raw, log, geo, str(path), drops, projection)
                 yield raw, ep, drops.dropped
 
-    with closing(read_ahead(projected())) as episodes:
-        for raw, ep, drops in episodes:
-            bar.advance(task, len(raw.attempts))
-            if target.store is not None and target.store.has_episode(raw.episode_id):
-                result.episodes_skipped += 1
-                ids.append(raw.episode_id)
-                continue
-            if not raw.attempts:
-                result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
-                continue
-            if ep is None:  # (an episode id the log repeats): project it now
-                ep = to_episode(raw, log, geo, str(path), result, projection)
-            result.dropped.extend(drops)
-            if not ep.attempts:
-                continue
-            _append(target, log, geo, ep, raw, result, ids, projection)
+    batch = _Batch(target, log, geo, projection, result)
+    try:
+        with closing(read_ahead(projected())) as episodes:
+            for raw, ep, drops in episodes:
+                bar.advance(task, len(raw.attempts))
+                if batch.has(raw.episode_id):
+                    result.episodes_skipped += 1
+                    batch.skipped.append(raw.episode_id)
+                    continue
+                if not raw.attempts:
+                    result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
+                    continue
+                if ep is None:  # (an episode id the log repeats): project it now
+                    ep = to_episode(raw, log, geo, str(path), result, projection)
+                result.dropped.extend(drops)
+                if not ep.attempts:
+                    continue
+                batch.add(ep)
+    finally:  # on an error too: the episodes before it go in, as they would one at a time
+        batch.finish()
     result.dropped.extend(log.dropped)
     result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
-        _record(target.store, result, ids, complete=True)
+        _record(target.store, result, batch.skipped + batch.added, complete=True)
     return result
 
 
-def _append(target: _Store, log, geo: Geometry, ep, raw: RawEpisode, result: LogResult, ids: list[str],
-            projection=None) -> None:
-    store = target.ensure(log, geo, projection)
-    ids.append(raw.episode_id)
-    # the log's record goes in the same atomic write as the episode's committed counts
-    store.append_episode(ep, user_attrs={ATTR_KEY: _records(store, result, ids, complete=False)})
-    result.episodes_added += 1
-    result.attempts_added += len(ep.attempts)
+#: Projected episodes wait in memory until they hold this many bytes (or the log ends), then go into
+#: the store in one append: the store's cost is per write (each of its ~16 arrays is grown and written),
+#: not per attempt, so one write per episode made ingest a third as fast (about 100 attempts/s at 128x128).
+BATCH_BYTES = 32 << 20
+
+
+def _episode_bytes(ep) -> int:
+    return sum(np.asarray(v).nbytes for a in ep.attempts
+               for v in (a.color, a.height, a.normals, a.gt_q, a.gt_action) if v is not None)
+
+
+class _Batch:
+    """The episodes of one log waiting to be appended to the store, with the log's record.
+
+    A full batch is appended in a writer thread (zarr compresses and writes without the GIL) while the
+    next one is read and projected; one append at a time, in order. A crash loses at most the episodes
+    waiting (the log is not yet recorded complete, so ingesting it again adds them); a bad episode is
+    refused (at the next :meth:`add` or at :meth:`finish`) with the episodes before it appended, as
+    one at a time, and none after it.
+    """
+
+    def __init__(self, target: _Store, log, geo: Geometry, projection, result: LogResult):
+        self.target, self.log, self.geo, self.projection = target, log, geo, projection
+        self.result = result
+        self.skipped: list[str] = []  # episodes of the log already in the store (the reading thread's)
+        self.added: list[str] = []  # episodes appended (the writer thread's)
+        self.episodes: list = []
+        self.waiting: set[str] = set()
+        self.bytes = 0
+        self.writer = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sslbench-ingest-write")
+        self.writing: cf.Future | None = None
+
+    def has(self, episode_id: str) -> bool:
+        """Whether the episode is in the store or waiting to go in."""
+        store = self.target.store
+        return episode_id in self.waiting or (store is not None and store.has_episode(episode_id))
+
+    def add(self, ep) -> None:
+        self.episodes.append(ep)
+        self.waiting.add(ep.episode_id)
+        self.bytes += _episode_bytes(ep)
+        if self.bytes >= BATCH_BYTES:
+            self._flush()
+
+    def finish(self) -> None:
+        """Append what is waiting and wait for it (raises a refused episode's :class:`UserError`)."""
+        try:
+            self._flush()
+            self._wait()
+        finally:
+            self.writer.shutdown(wait=True)
+
+    def _wait(self) -> None:
+        if self.writing is not None:
+            writing, self.writing = self.writing, None
+            writing.result()
+
+    def _flush(self) -> None:
+        self._wait()
+        if not self.episodes:
+            return
+        store = self.target.ensure(self.log, self.geo, self.projection)
+        episodes, waiting = self.episodes, self.waiting
+        self.episodes, self.bytes = [], 0
+        self.writing = self.writer.submit(self._append_all, store, episodes, waiting)
+
+    def _append_all(self, store, episodes: list, waiting: set[str]) -> None:
+        try:
+            self._append(store, episodes)
+        except UserError:
+            if len(episodes) == 1:
+                raise
+            for ep in episodes:  # nothing was written: append the good ones before the bad one
+                self._append(store, [ep])
+        finally:
+            waiting.difference_update(ep.episode_id for ep in episodes)
+
+    def _append(self, store, episodes: list) -> None:
+        added = self.added + [ep.episode_id for ep in episodes]
+        # the log's record goes in the same atomic write as the episodes' committed counts
+        store.append_episodes(episodes, user_attrs={
+            ATTR_KEY: _records(store, self.result, list(self.skipped) + added, complete=False)})
+        self.added = added
+        self.result.episodes_added += len(episodes)
+        self.result.attempts_added += sum(len(ep.attempts) for ep in episodes)
 
 
 def read_ahead(items: Iterator, depth: int = 2) -> Iterator:
