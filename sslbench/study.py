@@ -278,11 +278,23 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
             for s, seed in wave:
                 run_setting(study, s, seed, runs, progress)
         else:
+            from sslbench.runner.engines import stop_children, worker_init
+
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = [pool.submit(_run_in_worker, study.model_dump_json(), s.name, seed, str(runs)) for s, seed in wave]
-                for f in futures:
-                    f.result()
+            # the workers die with this process (SIGKILL too) and leave Ctrl-C to it; on Ctrl-C or an error
+            # it stops them rather than wait for their settings to finish
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init) as pool:
+                futures = []
+                try:
+                    futures = [pool.submit(_run_in_worker, study.model_dump_json(), s.name, seed, str(runs))
+                               for s, seed in wave]
+                    for f in futures:
+                        f.result()
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    stop_children()
+                    raise
         todo = [item for item in todo if item not in wave]
 
 

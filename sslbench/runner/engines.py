@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -24,7 +27,7 @@ from pydantic import Field
 
 from sslbench.config import StrictModel
 from sslbench.errors import UserError
-from sslbench.runner.worker import DEFAULT_TRAIN, execute_pack, execute_run, execute_runs, start_parent_watch
+from sslbench.runner.worker import DEFAULT_TRAIN, execute_pack, execute_run, execute_runs
 
 ENGINES = ("local", "packed", "ray", "slurm")
 
@@ -125,8 +128,27 @@ def _noop() -> None:
     pass
 
 
-def _local_init() -> None:
-    start_parent_watch()
+def worker_init() -> None:
+    """In each local worker: leave Ctrl-C to the ablate process (a terminal sends SIGINT to the whole process
+    group; the ablate process stops the workers), exit cleanly on SIGTERM (the run's lock released, no
+    resource-tracker warning), and exit as soon as the ablate process is gone however it died (SIGKILL too),
+    so that no orphan trains on. ``os.getppid()`` cannot tell: with forkserver the parent is the forkserver,
+    which lives on while its children do. The parent process's sentinel is a pipe that only the process which
+    started this one holds open: it reads EOF once that process is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with, args=(parent,), name="sslbench-parent-watch", daemon=True).start()
+
+
+def _exit_on_signal(signum: int, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _exit_with(parent) -> None:
+    parent.join()  # returns when the parent process is gone
+    os._exit(1)
 
 
 class LocalEngine:
@@ -136,6 +158,11 @@ class LocalEngine:
     On Linux the processes fork from a forkserver that has imported torch once, so a run does not
     pay 1-2 s of interpreter start and imports; elsewhere (or with ``start_method='spawn'``) each run
     is a spawned interpreter. Neither ever forks the (threaded) ablate process itself.
+
+    While runs are in flight, SIGTERM or SIGINT (Ctrl-C) to this process stops the workers and exits
+    with 128 + the signal's number and one line: the runs stopped keep their last checkpoint, so the same
+    command resumes them (handlers are installed from the main thread only; :meth:`close` restores the
+    previous ones). Workers also exit by themselves when this process dies (:func:`worker_init`).
     """
 
     def __init__(self, opts: EngineOptions):
@@ -148,10 +175,15 @@ class LocalEngine:
         self.workers = opts.workers
         self.pack = (opts.pack or DEFAULT_PACK) if opts.engine == "packed" else None
         self.pool = cf.ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, max_tasks_per_child=1,
-                                           initializer=_local_init)
+                                           initializer=worker_init)
         self.futures: dict[cf.Future, list[dict]] = {}
+        self._previous_handlers: dict[int, Any] = {}
+        self._signal: int | None = None  # the signal that interrupted the runs
 
     def start(self, tasks: list[dict]) -> None:
+        if not self._previous_handlers and threading.current_thread() is threading.main_thread():
+            self._previous_handlers = {sig: signal.signal(sig, self._interrupt)
+                                       for sig in (signal.SIGTERM, signal.SIGINT)}
         for group in make_groups(tasks, self.pack):
             fut = self.pool.submit(execute_pack, group) if self.pack else self.pool.submit(execute_run, group[0])
             self.futures[fut] = group
@@ -176,10 +208,48 @@ class LocalEngine:
     def pending(self) -> int:
         return sum(len(g) for g in self.futures.values())
 
+    def _interrupt(self, signum: int, frame) -> None:
+        if self._signal is None:  # a second signal while stopping is ignored
+            self._signal = signum
+            raise SystemExit(128 + signum)  # unwinds to close(); no traceback, and no 'Aborted' from the CLI
+
     def close(self) -> None:
-        for fut in self.futures:
-            fut.cancel()
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        stopped = self.running() if self._signal is not None else 0
+        try:
+            for fut in self.futures:
+                fut.cancel()
+            if self._signal is not None:
+                self._stop_workers()
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        finally:
+            for sig, handler in self._previous_handlers.items():
+                signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            self._previous_handlers = {}
+        if self._signal is not None:
+            print(f"interrupted: {stopped} run{'s' if stopped != 1 else ''} in flight stopped; rerun the same "
+                  "command to resume", file=sys.stderr, flush=True)
+
+    def _stop_workers(self) -> None:
+        """Stop every worker until no run is left in flight (the pool may start one for a queued run meanwhile)."""
+        for _ in range(10):
+            stop_children()
+            if all(f.done() for f in self.futures):
+                break
+            time.sleep(0.1)
+
+
+def stop_children(grace_s: float = 5.0) -> None:
+    """SIGTERM to every process this one started (the pool's workers), SIGKILL to those left after ``grace_s``:
+    a run's directory keeps its last checkpoint, so the same command resumes it."""
+    children = multiprocessing.active_children()
+    for proc in children:
+        proc.terminate()
+    deadline = time.monotonic() + grace_s
+    for proc in children:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
 
 
 class RayEngine:

@@ -11,7 +11,6 @@ import importlib
 import os
 import platform
 import subprocess
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -33,18 +32,6 @@ def set_thread_budget(threads: int) -> int:
 
     torch.set_num_threads(threads)
     return torch.get_num_threads()
-
-
-def _watch_parent(parent: int) -> None:
-    """Local engine: die with the ablate process, so a killed grid leaves no orphan holding a lock."""
-    while True:
-        if os.getppid() != parent:
-            os._exit(1)
-        time.sleep(0.5)
-
-
-def start_parent_watch() -> None:
-    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
 
 
 def git_commit() -> str | None:
