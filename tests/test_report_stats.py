@@ -154,6 +154,12 @@ def test_main_effects_refuses_confounded_factors():
         stats.main_effects(df, ["a", "b"])
 
 
+def test_main_effects_refuses_an_exact_fit():
+    rows = [{"a": a, "seed": s, "y": 0.3 * a + 0.5 * s} for a in (0, 1, 2) for s in range(3)]
+    with pytest.raises(ValueError, match="fits these runs exactly"):
+        stats.main_effects(pd.DataFrame(rows), ["a"])
+
+
 def test_one_sample_test_and_band():
     t = stats.one_sample_test([0.1, 0.2, 0.3])
     from scipy import stats as ss

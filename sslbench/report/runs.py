@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sslbench.errors import UserError
+from sslbench.runner.store import EXECUTION_FIELDS
 
 METHOD_ORDER = ("on", "fixmatch", "freematch", "flexmatch")
 METHOD_SHORT = {"on": "ON", "fixmatch": "FI", "flexmatch": "FL", "freematch": "FR"}
@@ -192,10 +193,11 @@ def load_runs(runs_dir: str | os.PathLike) -> RunSet:
     return RunSet(root, runs, incomplete, unreadable)
 
 
-# What may differ between the runs of one cell: the seed, where or how fast a run ran, and the paths of its
-# dataset and warm start (a run directory made in another checkout is the same run; the recipe hash and the
-# dataset fingerprint, by which the report groups runs first, say whether the contents are the same).
-_PER_RUN = frozenset({"seed", "device", "threads", "tracking", "data", "init"})
+# What may differ between the runs of one cell: the seed, where or how fast a run ran (the fields the run id
+# leaves out, ``EXECUTION_FIELDS``: the dataset's path among them) and the path of its warm start (a run
+# directory made in another checkout is the same run; the recipe hash and the dataset fingerprint, by which
+# the report groups runs first, say whether the contents are the same).
+_PER_RUN = frozenset({"seed", "device", "init", *EXECUTION_FIELDS})
 _IN_KEY = frozenset({"variant", "tau", "tau_lb", "soft", "contextual", "topk"})
 
 

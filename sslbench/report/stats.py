@@ -300,6 +300,8 @@ def main_effects(data: pd.DataFrame, factors: list[str], value: str = "y", block
     res = sm.OLS(data[value].to_numpy(dtype=float), X).fit()
     if res.df_resid < 1:
         raise ValueError("no residual degrees of freedom (one run per combination at most)")
+    if res.ssr <= 1e-12 * res.centered_tss:  # F would be infinite and every p 0
+        raise ValueError("the model fits these runs exactly (no residual spread): F and p are undefined")
     names = list(X.columns)
     effects = []
     for t in terms:
