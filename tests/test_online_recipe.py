@@ -144,3 +144,25 @@ def test_online_pilots_differ_from_the_online_recipes_on_only_in_lr_or_length(tm
         assert got[changed[0]] == changed[1]
         assert {k: v for k, v in got.items() if k not in (changed[0], "seed", "ssl")} == \
             {k: v for k, v in reference.items() if k not in (changed[0], "seed", "ssl")}
+
+
+def test_online_control_is_the_online_recipes_on_without_training(tmp_path):
+    """docs/studies/online-no-learning.yaml: recipes/online.yaml's ON on the same bins with no training steps, as
+    the recipe, with epsilon 0, with the greedy rule, and over 120 bins; nothing else differs."""
+    from sslbench.online.recipe import base_config, load_online_recipe, plan_online
+
+    online = load_online_recipe(ROOT / "recipes" / "online.yaml")
+    control = load_online_recipe(ROOT / "docs" / "studies" / "online-no-learning.yaml")
+    assert control.pretrain == online.pretrain and control.online == online.online
+    runs, specs, _ = plan_online(control, "control", tmp_path, "fp")
+    reference = base_config(online).model_dump()
+    blocks = {"no-training": {}, "no-training-eps0": {"exploration": {**reference["exploration"], "epsilon": 0.0}},
+              "no-training-greedy": {"exploration": {**reference["exploration"], "rule": "greedy"}},
+              "no-training-bins120": {"bins": 120}}
+    assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
+    for r in runs:
+        got = specs[r.run_id].model_dump()
+        assert got["train_steps_per_attempt"] == 0 and got["ssl"]["variant"] == "on"
+        expected = {**reference, **blocks[r.block], "train_steps_per_attempt": 0}
+        assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
+            {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
