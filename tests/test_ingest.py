@@ -423,3 +423,25 @@ def test_an_episode_that_fails_keeps_the_episodes_before_it(tmp_path, monkeypatc
     again = ingest_logs([path], tmp_path / "data", resolution=RES)  # not recorded complete: the rest go in
     assert again.attempts_added == 4 and again.logs[0].episodes_skipped == 2
     assert DatasetStore.open(tmp_path / "data").num_episodes == 4
+
+
+def test_a_refused_batch_stops_the_log_there(tmp_path, monkeypatch):
+    """An append the store refuses (found in the writer thread while later episodes are read) keeps the
+    episodes before the bad one and none after it, whichever batch they were waiting in."""
+    from sslbench.ingest import core
+
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=5, attempts=2)
+    monkeypatch.setattr(core, "BATCH_BYTES", 1)  # one episode a batch: later ones wait while the bad one is written
+    real = DatasetStore.append_episodes
+
+    def refuse_third(self, eps, **kw):
+        if any(ep.episode_id == "s0-e2" for ep in eps):
+            raise UserError("episode 's0-e2': refused")
+        return real(self, eps, **kw)
+
+    monkeypatch.setattr(DatasetStore, "append_episodes", refuse_third)
+    with pytest.raises(UserError, match="s0-e2"):
+        ingest_logs([path], tmp_path / "data", resolution=RES)
+    store = DatasetStore.open(tmp_path / "data")
+    assert [store.has_episode(f"s0-e{k}") for k in range(5)] == [True, True, False, False, False]

@@ -439,6 +439,7 @@ class _Batch:
         self.bytes = 0
         self.writer = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sslbench-ingest-write")
         self.writing: cf.Future | None = None
+        self.refused = False  # an append failed: nothing after it goes in
 
     def has(self, episode_id: str) -> bool:
         """Whether the episode is in the store or waiting to go in."""
@@ -463,11 +464,15 @@ class _Batch:
     def _wait(self) -> None:
         if self.writing is not None:
             writing, self.writing = self.writing, None
-            writing.result()
+            try:
+                writing.result()
+            except BaseException:
+                self.refused = True
+                raise
 
     def _flush(self) -> None:
         self._wait()
-        if not self.episodes:
+        if self.refused or not self.episodes:
             return
         store = self.target.ensure(self.log, self.geo, self.projection)
         episodes, waiting = self.episodes, self.waiting
