@@ -425,14 +425,18 @@ def test_an_episode_that_fails_keeps_the_episodes_before_it(tmp_path, monkeypatc
     assert DatasetStore.open(tmp_path / "data").num_episodes == 4
 
 
-def test_a_refused_batch_stops_the_log_there(tmp_path, monkeypatch):
+@pytest.mark.parametrize("batch_bytes", [1, None])
+def test_a_refused_batch_stops_the_log_there(tmp_path, monkeypatch, batch_bytes):
     """An append the store refuses (found in the writer thread while later episodes are read) keeps the
-    episodes before the bad one and none after it, whichever batch they were waiting in."""
+    episodes before the bad one and none after it, whichever batch they were waiting in: with one episode
+    a batch (later ones wait while the bad one is written) and with the whole log in one batch (appended
+    again one at a time up to the bad one)."""
     from sslbench.ingest import core
 
     path = tmp_path / "a.mcap"
     make_log(path, episodes=5, attempts=2)
-    monkeypatch.setattr(core, "BATCH_BYTES", 1)  # one episode a batch: later ones wait while the bad one is written
+    if batch_bytes is not None:
+        monkeypatch.setattr(core, "BATCH_BYTES", batch_bytes)
     real = DatasetStore.append_episodes
 
     def refuse_third(self, eps, **kw):
