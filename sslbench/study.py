@@ -281,20 +281,24 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
             from sslbench.runner.engines import stop_children, worker_init
 
             ctx = multiprocessing.get_context("spawn")
-            # the workers die with this process (SIGKILL too) and leave Ctrl-C to it; on Ctrl-C or an error
-            # it stops them rather than wait for their settings to finish
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init) as pool:
+            # one fresh process per setting (nothing a setting leaves in its process reaches the next); the
+            # workers die with this process (SIGKILL too) and leave Ctrl-C to it, which stops them rather than
+            # wait for their settings; a failing setting lets the others of its wave finish, then is raised
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init,
+                                     max_tasks_per_child=1) as pool:
                 futures = []
                 try:
                     futures = [pool.submit(_run_in_worker, study.model_dump_json(), s.name, seed, str(runs))
                                for s, seed in wave]
-                    for f in futures:
-                        f.result()
+                    errors = [f.exception() for f in futures]
                 except BaseException:
                     for f in futures:
                         f.cancel()
                     stop_children()
                     raise
+                first = next((e for e in errors if e is not None), None)
+                if first is not None:
+                    raise first
         todo = [item for item in todo if item not in wave]
 
 

@@ -205,73 +205,13 @@ def test_sigkill_mid_grid_then_restart_matches_an_uninterrupted_grid(tmp_path, d
 
 
 
-def _live_descendants(pid: int) -> set[int]:
-    """``pid``'s children, their children and so on (the forkserver's workers are grandchildren), from /proc."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            state, ppid = stat.read_text().rsplit(")", 1)[1].split()[:2]
-        except (OSError, IndexError):
-            continue
-        if state != "Z":
-            children.setdefault(int(ppid), []).append(int(stat.parent.name))
-    found, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.add(child)
-            todo.append(child)
-    return found
-
-
-def _alive(pids: set[int]) -> set[int]:
-    def alive(pid: int) -> bool:
-        try:
-            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-        except OSError:
-            return False
-
-    return {pid for pid in pids if alive(pid)}
-
-
-def _kill_mid_run(tmp_path, args: list[str], started, how: str) -> tuple[int, str]:
-    """Start ``sslbench ARGS`` in its own process group, wait until ``started()``, send ``how``, and require that
-    every process it started (resource tracker, forkserver, workers) is gone within 10 s; (exit code, stderr)."""
-    with open(tmp_path / "stderr", "w+") as err:
-        proc = subprocess.Popen([sys.executable, "-c", "from sslbench.cli import main; main()", *args],
-                                env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL, stderr=err,
-                                start_new_session=True)  # its own process group, as a terminal gives it
-        pids: set[int] = set()
-        try:
-            deadline = time.monotonic() + 60
-            while not started():
-                assert proc.poll() is None and time.monotonic() < deadline, err.seek(0) or err.read()
-                time.sleep(0.1)
-            pids = _live_descendants(proc.pid)
-            assert len(pids) >= 2, pids
-            if how == "Ctrl-C":
-                os.killpg(proc.pid, signal.SIGINT)
-            else:
-                os.kill(proc.pid, getattr(signal, how))
-            proc.wait(timeout=15)
-            deadline = time.monotonic() + 10
-            while _alive(pids) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert not _alive(pids), f"left running after {how}: {sorted(_alive(pids))}"
-        finally:
-            for pid in _alive(pids | {proc.pid}):
-                os.kill(pid, signal.SIGKILL)
-        err.seek(0)
-        return proc.returncode, err.read()
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
 @pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C", "SIGKILL"])
-def test_killing_ablate_stops_its_workers(tmp_path, dataset, how):
+def test_killing_ablate_stops_its_workers(tmp_path, dataset, how, kill_mid_run):
     """SIGTERM, or Ctrl-C (SIGINT to the terminal's process group), stops the runs in flight, the forkserver
     and the ablate process, with one line and no traceback; after SIGKILL the workers notice and exit."""
     recipe = ci_recipe(tmp_path, dataset, train={"epochs": 10_000})  # runs that would take minutes
     runs = tmp_path / "runs"
-    code, stderr = _kill_mid_run(tmp_path, ["ablate", "--grid", str(recipe), "--runs-dir", str(runs), "--workers", "2",
+    code, stderr = kill_mid_run(tmp_path, ["ablate", "--grid", str(recipe), "--runs-dir", str(runs), "--workers", "2",
                                             "--only", "variant=on"],
                                  lambda: len(list(runs.glob("*/config.json"))) >= 2, how)  # written in both workers
     if how == "SIGKILL":
@@ -283,26 +223,40 @@ def test_killing_ablate_stops_its_workers(tmp_path, dataset, how):
     assert not list(runs.glob("*/DONE"))
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
-@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C", "SIGKILL"])
-def test_killing_a_study_stops_its_workers(tmp_path, how):
-    import yaml
+def _engine_with_a_sleeper():
+    """A local engine whose one worker is busy for two minutes."""
+    from sslbench.runner.engines import LocalEngine
 
-    net = {"widths": [8, 16], "embed_dim": 8, "head_hidden": 8}
-    study = tmp_path / "study.yaml"
-    study.write_text(yaml.safe_dump({
-        "description": "two long settings",
-        "datasets": {"syn": {"path": str(tmp_path / "syn.zarr"),
-                             "synthetic": {"episodes": 6, "attempts": 4, "resolution": 16, "seed": 0},
-                             "split": {"train": 16, "eval": 8, "negatives": 2}}},
-        "evaluation": {"data": "syn"},
-        "settings": [{"name": "long", "seeds": [0, 1],
-                      "train": {"data": "syn", "epochs": 10_000, "network": net}}]}))
-    runs = tmp_path / "runs"
-    code, stderr = _kill_mid_run(tmp_path, ["study", str(study), "--runs-dir", str(runs), "--workers", "2"],
-                                 lambda: len(list(runs.glob("long/seed*/config.json"))) >= 2, how)
-    assert code != 0 and "Traceback" not in stderr, stderr
-    assert not list(runs.glob("long/seed*/evaluation.json"))
+    engine = LocalEngine(EngineOptions(workers=1, threads=1))
+    fut = engine.pool.submit(time.sleep, 120)
+    engine.futures[fut] = [{"name": "sleeper"}]
+    deadline = time.monotonic() + 30
+    while not fut.running() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return engine, fut
+
+
+def test_a_signal_is_raised_by_poll_and_close_stops_the_run_in_flight(capfd):
+    """The handler only records the signal (no exit from inside another ``except``); the next poll exits 143 and
+    close stops the worker and says so."""
+    engine, fut = _engine_with_a_sleeper()
+    t0 = time.monotonic()
+    engine._interrupt(signal.SIGTERM, None)  # what the handler does when the signal comes
+    with pytest.raises(SystemExit) as poll_exit:
+        engine.poll(timeout=0.1)
+    with pytest.raises(SystemExit) as close_exit:
+        engine.close()
+    assert poll_exit.value.code == close_exit.value.code == 128 + signal.SIGTERM
+    assert fut.done() and time.monotonic() - t0 < 20
+    assert "interrupted: 1 run in flight stopped; rerun the same command to resume" in capfd.readouterr().err
+
+
+def test_closing_the_engine_on_an_error_stops_the_run_in_flight():
+    """Reached through an error of the caller's (no signal), close stops the worker rather than wait two minutes."""
+    engine, fut = _engine_with_a_sleeper()
+    t0 = time.monotonic()
+    engine.close()
+    assert fut.done() and time.monotonic() - t0 < 20
 
 
 def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):

@@ -174,3 +174,25 @@ def test_learning_study_training_steps_rows_differ_only_in_epochs():
         assert s.seeds == reference.seeds, name
         epochs[name] = s.train["epochs"]
     assert list(epochs.values()) == [2, 6, 18]
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C", "SIGKILL"])
+def test_killing_a_study_stops_its_workers(tmp_path, how, kill_mid_run):
+    study = recipe(tmp_path, settings=[{"name": "long", "seeds": [0, 1],
+                                        "train": {"data": "syn", "epochs": 10_000, "network": NET}}])
+    runs = tmp_path / "runs"
+    code, stderr = kill_mid_run(tmp_path, ["study", str(study), "--runs-dir", str(runs), "--workers", "2"],
+                                lambda: len(list(runs.glob("long/seed*/config.json"))) >= 2, how)
+    assert code != 0 and "Traceback" not in stderr, stderr
+    assert not list(runs.glob("long/seed*/evaluation.json"))
+
+
+def test_a_failing_setting_lets_the_rest_of_its_wave_finish(tmp_path):
+    """Two workers, one setting fails: the other's evaluation is written, then the failure is raised."""
+    study = load_study(recipe(tmp_path, settings=[
+        {"name": "bad", "train": {"data": "syn", "epochs": 2, "network": NET, "init": str(tmp_path / "missing.pt")}},
+        {"name": "good", "train": {"data": "syn", "epochs": 2, "network": NET}}]))
+    runs = tmp_path / "runs"
+    with pytest.raises(UserError, match="checkpoint not found"):
+        run_study(study, runs, workers=2, progress=False, log=lambda m: None)
+    assert sorted(p.parts[-3] for p in runs.glob("*/seed0/evaluation.json")) == ["good"]

@@ -189,9 +189,11 @@ class LocalEngine:
             self.futures[fut] = group
 
     def poll(self, timeout: float) -> list[dict]:
+        self._raise_if_interrupted()
         if not self.futures:
             return []
         done, _ = cf.wait(list(self.futures), timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        self._raise_if_interrupted()
         outcomes = []
         for fut in done:
             group = self.futures.pop(fut)
@@ -209,16 +211,24 @@ class LocalEngine:
         return sum(len(g) for g in self.futures.values())
 
     def _interrupt(self, signum: int, frame) -> None:
-        if self._signal is None:  # a second signal while stopping is ignored
+        """The signal handler: it only records the signal (a second one while stopping is ignored); :meth:`poll`
+        raises at its next call, where no ``except`` can take the exit for a run's failure."""
+        if self._signal is None:
             self._signal = signum
-            raise SystemExit(128 + signum)  # unwinds to close(); no traceback, and no 'Aborted' from the CLI
+
+    def _raise_if_interrupted(self) -> None:
+        if self._signal is not None:
+            raise SystemExit(128 + self._signal)  # unwinds to close(); no traceback, and no 'Aborted' from the CLI
 
     def close(self) -> None:
-        stopped = self.running() if self._signal is not None else 0
+        """Shut the pool down. Runs still in flight (after a signal, or when the caller stopped polling on an
+        error of its own) are stopped rather than waited for; after a signal, say so and exit 128 + its number."""
+        for fut in self.futures:
+            fut.cancel()
+        in_flight = [f for f in self.futures if not f.done()]
+        stopped = self.running()
         try:
-            for fut in self.futures:
-                fut.cancel()
-            if self._signal is not None:
+            if in_flight:
                 self._stop_workers()
             self.pool.shutdown(wait=True, cancel_futures=True)
         finally:
@@ -228,6 +238,7 @@ class LocalEngine:
         if self._signal is not None:
             print(f"interrupted: {stopped} run{'s' if stopped != 1 else ''} in flight stopped; rerun the same "
                   "command to resume", file=sys.stderr, flush=True)
+            raise SystemExit(128 + self._signal)  # also when the signal came after the last poll
 
     def _stop_workers(self) -> None:
         """Stop every worker until no run is left in flight (the pool may start one for a queued run meanwhile)."""
