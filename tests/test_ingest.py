@@ -449,3 +449,76 @@ def test_a_refused_batch_stops_the_log_there(tmp_path, monkeypatch, batch_bytes)
         ingest_logs([path], tmp_path / "data", resolution=RES)
     store = DatasetStore.open(tmp_path / "data")
     assert [store.has_episode(f"s0-e{k}") for k in range(5)] == [True, True, False, False, False]
+
+
+def log_of_episodes(path, ids):
+    """A log of one-attempt episodes with these ids (an id may repeat)."""
+    intr, ext, cam = camera()
+    rng = np.random.default_rng(0)
+    with L.GraspLogger(path, camera=cam, source={"kind": "robot"}, bounds=BOUNDS, pixel_size=PS) as log:
+        for e, episode_id in enumerate(ids):
+            log.begin_episode(*render(intr, ext, []), episode_id=episode_id, scene_seed=e)
+            log.attempt(*render(intr, ext, random_boxes(rng, 3, BOUNDS)), [0.1, 0.1, 0.02], [0.0, 0.0, 0.0], True)
+            log.end_episode()
+
+
+@pytest.mark.parametrize("batch_bytes", [1, None])
+def test_the_ingest_record_lists_a_logs_episodes_in_its_order(tmp_path, monkeypatch, batch_bytes):
+    """Episodes already in the store and repeats inside the log are recorded where the log has them, in
+    whatever batches the rest are appended."""
+    from sslbench.ingest import core
+
+    if batch_bytes is not None:
+        monkeypatch.setattr(core, "BATCH_BYTES", batch_bytes)
+    log_of_episodes(tmp_path / "first.mcap", ["b"])
+    log_of_episodes(tmp_path / "second.mcap", ["a", "b", "a", "c"])
+    ingest_logs([tmp_path / "first.mcap"], tmp_path / "data", resolution=RES)
+    report = ingest_logs([tmp_path / "second.mcap"], tmp_path / "data", resolution=RES)
+    assert report.episodes_added == 2 and report.logs[0].episodes_skipped == 2
+    record = DatasetStore.open(tmp_path / "data").get_attr("ingest")[report.logs[0].sha256]
+    assert record["episodes"] == ["a", "b", "a", "c"] and record["complete"]
+
+
+def test_ctrl_c_is_not_replaced_by_a_refused_batch(tmp_path, monkeypatch):
+    """Ctrl-C while a batch the store refuses is being written: the interrupt is what comes out."""
+    from sslbench.ingest import core
+
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=4, attempts=2)
+    monkeypatch.setattr(core, "BATCH_BYTES", 1)
+    real = core.to_episode
+
+    def refuse_second(self, eps, **kw):  # written while the third episode is projected
+        if any(ep.episode_id == "s0-e1" for ep in eps):
+            raise UserError("episode 's0-e1': refused")
+        return real_append(self, eps, **kw)
+
+    def interrupt_third(raw, *args, **kw):
+        if raw.episode_id == "s0-e2":
+            raise KeyboardInterrupt
+        return real(raw, *args, **kw)
+
+    real_append = DatasetStore.append_episodes
+    monkeypatch.setattr(DatasetStore, "append_episodes", refuse_second)
+    monkeypatch.setattr(core, "to_episode", interrupt_third)
+    with pytest.raises(KeyboardInterrupt):
+        ingest_logs([path], tmp_path / "data", resolution=RES)
+    assert DatasetStore.open(tmp_path / "data").episode_ids == ["s0-e0"]
+
+
+def test_a_store_that_cannot_be_created_is_tried_once(tmp_path, monkeypatch):
+    from sslbench.ingest import core
+
+    path = tmp_path / "a.mcap"
+    make_log(path, episodes=3, attempts=2)
+    monkeypatch.setattr(core, "BATCH_BYTES", 1)
+    calls = []
+
+    def cannot_create(self, *args):
+        calls.append(1)
+        raise UserError(f"cannot create the store (try {len(calls)})")
+
+    monkeypatch.setattr(core._Store, "ensure", cannot_create)
+    with pytest.raises(UserError, match=r"try 1\)"):
+        ingest_logs([path], tmp_path / "data", resolution=RES)
+    assert calls == [1]

@@ -363,7 +363,8 @@ class DatasetStore:
         self._ensure_gt_arrays(bool(has_gt))
         for group, start, index in (("attempts", n0, 0), ("episodes", e0, 1)):
             for name in parts[0][index]:
-                values = np.concatenate([part[index][name] for part in parts])
+                columns = [part[index][name] for part in parts]
+                values = columns[0] if len(columns) == 1 else np.concatenate(columns)
                 _write_column(self._arrays(group)[name], start, values)
         self._commit(user_changes=user_attrs, committed={"attempts": n, "episodes": e0 + len(eps)})
         for ep in eps:

@@ -160,7 +160,7 @@ def run(quick: bool) -> list[Figure]:
     import sslbench.dataset  # noqa: F401
     from sslbench.ingest import ingest_logs
 
-    episodes, attempts = (10, 20) if quick else (20, 20)  # fewer: mostly the store's creation
+    episodes, attempts = (10, 20) if quick else (20, 20)  # fewer would time mostly the store's creation
     with tempfile.TemporaryDirectory(prefix="sslbench-ingest-bench-") as tmp:
         log = Path(tmp) / "bench.mcap"
         n = write_bench_log(log, episodes, attempts)

@@ -265,18 +265,18 @@ class _Store:
         return self.store
 
 
-def _records(store, result: LogResult, episode_ids: list[str], complete: bool) -> dict:
+def _records(store, result: LogResult, episode_ids: list[str], complete: bool, attempts_dropped: int) -> dict:
     """The store's ``ingest`` attribute with this log's entry brought up to date."""
     logs = dict(store.get_attr(ATTR_KEY, {}) or {})
     entry = dict(logs.get(result.sha256, {}))
     entry.update({"path": result.path, "episodes": list(episode_ids), "complete": complete,
-                  "attempts_dropped": result.attempts_dropped})
+                  "attempts_dropped": attempts_dropped})
     logs[result.sha256] = entry
     return logs
 
 
 def _record(store, result: LogResult, episode_ids: list[str], complete: bool) -> None:
-    store.set_attr(ATTR_KEY, _records(store, result, episode_ids, complete))
+    store.set_attr(ATTR_KEY, _records(store, result, episode_ids, complete, result.attempts_dropped))
 
 
 def open_log(path: Path, ros2_topics: dict[str, str] | None, bounds, tolerance_s: float, rectified: str = "auto"):
@@ -388,7 +388,7 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
                 bar.advance(task, len(raw.attempts))
                 if batch.has(raw.episode_id):
                     result.episodes_skipped += 1
-                    batch.skipped.append(raw.episode_id)
+                    batch.skip(raw.episode_id)
                     continue
                 if not raw.attempts:
                     result.notes.append(f"episode {raw.episode_id!r} has no attempts; skipped")
@@ -399,18 +399,22 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
                 if not ep.attempts:
                     continue
                 batch.add(ep)
-    finally:  # on an error too: the episodes before it go in, as they would one at a time
-        batch.finish()
+    except BaseException as exc:  # the episodes before the error go in, as they would one at a time
+        # a store's refusal of an earlier episode is the error to report (one at a time it would have come
+        # first), but not in place of Ctrl-C
+        batch.finish(raise_errors=isinstance(exc, Exception))
+        raise
+    batch.finish()
     result.dropped.extend(log.dropped)
     result.notes.extend(d.reason for d in log.scan.damage if not d.lost)
     if target.store is not None:
-        _record(target.store, result, batch.skipped + batch.added, complete=True)
+        _record(target.store, result, batch.ids, complete=True)
     return result
 
 
 #: Projected episodes wait in memory until they hold this many bytes (or the log ends), then go into
 #: the store in one append: the store's cost is per write (each of its ~16 arrays is grown and written),
-#: not per attempt, so one write per episode made ingest a third as fast (about 100 attempts/s at 128x128).
+#: not per attempt; one write per episode ingested about 125 attempts/s at 128x128 where batches give ~185.
 BATCH_BYTES = 32 << 20
 
 
@@ -432,10 +436,9 @@ class _Batch:
     def __init__(self, target: _Store, log, geo: Geometry, projection, result: LogResult):
         self.target, self.log, self.geo, self.projection = target, log, geo, projection
         self.result = result
-        self.skipped: list[str] = []  # episodes of the log already in the store (the reading thread's)
-        self.added: list[str] = []  # episodes appended (the writer thread's)
+        self.ids: list[str] = []  # the log's episodes in the store or going in, in the log's order (its record)
         self.episodes: list = []
-        self.waiting: set[str] = set()
+        self.waiting: set[str] = set()  # ids of the episodes not appended yet (the writer removes them)
         self.bytes = 0
         self.writer = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sslbench-ingest-write")
         self.writing: cf.Future | None = None
@@ -446,18 +449,27 @@ class _Batch:
         store = self.target.store
         return episode_id in self.waiting or (store is not None and store.has_episode(episode_id))
 
+    def skip(self, episode_id: str) -> None:
+        """An episode of the log that is in the store already (or waiting to go in)."""
+        self.ids.append(episode_id)
+
     def add(self, ep) -> None:
         self.episodes.append(ep)
+        self.ids.append(ep.episode_id)
         self.waiting.add(ep.episode_id)
         self.bytes += _episode_bytes(ep)
         if self.bytes >= BATCH_BYTES:
             self._flush()
 
-    def finish(self) -> None:
-        """Append what is waiting and wait for it (raises a refused episode's :class:`UserError`)."""
+    def finish(self, raise_errors: bool = True) -> None:
+        """Append what is waiting and wait for it: raises a refused episode's :class:`UserError` (or the
+        store's creation error), unless ``raise_errors`` is False (another error is on its way)."""
         try:
             self._flush()
             self._wait()
+        except Exception:
+            if raise_errors:
+                raise
         finally:
             self.writer.shutdown(wait=True)
 
@@ -474,28 +486,35 @@ class _Batch:
         self._wait()
         if self.refused or not self.episodes:
             return
-        store = self.target.ensure(self.log, self.geo, self.projection)
+        try:
+            store = self.target.ensure(self.log, self.geo, self.projection)
+        except BaseException:
+            self.refused = True  # not tried again by finish(): its error is the one to report
+            raise
         episodes, waiting = self.episodes, self.waiting
         self.episodes, self.bytes = [], 0
-        self.writing = self.writer.submit(self._append_all, store, episodes, waiting)
+        # the record as of now, made here: the main thread goes on adding to both
+        ids, dropped = list(self.ids), self.result.attempts_dropped
+        self.writing = self.writer.submit(self._append_all, store, episodes, waiting, ids, dropped)
 
-    def _append_all(self, store, episodes: list, waiting: set[str]) -> None:
+    def _append_all(self, store, episodes: list, waiting: set[str], ids: list[str], dropped: int) -> None:
         try:
-            self._append(store, episodes)
+            self._append(store, episodes, ids, dropped)
         except UserError:
             if len(episodes) == 1:
                 raise
-            for ep in episodes:  # nothing was written: append the good ones before the bad one
-                self._append(store, [ep])
+            # the store refused the batch before committing any of it (all or none): append the good ones
+            # before the bad one, one at a time
+            for ep in episodes:
+                self._append(store, [ep], ids, dropped)
         finally:
             waiting.difference_update(ep.episode_id for ep in episodes)
 
-    def _append(self, store, episodes: list) -> None:
-        added = self.added + [ep.episode_id for ep in episodes]
-        # the log's record goes in the same atomic write as the episodes' committed counts
-        store.append_episodes(episodes, user_attrs={
-            ATTR_KEY: _records(store, self.result, list(self.skipped) + added, complete=False)})
-        self.added = added
+    def _append(self, store, episodes: list, ids: list[str], dropped: int) -> None:
+        # the log's record (its episodes up to the last of these, in the log's order) goes in the same atomic
+        # write as the episodes' committed counts; an added episode's first place in ``ids`` is where it was added
+        upto = ids[:ids.index(episodes[-1].episode_id) + 1]
+        store.append_episodes(episodes, user_attrs={ATTR_KEY: _records(store, self.result, upto, False, dropped)})
         self.result.episodes_added += len(episodes)
         self.result.attempts_added += sum(len(ep.attempts) for ep in episodes)
 
