@@ -123,46 +123,39 @@ def test_a_block_with_its_own_online_settings(tmp_path):
     assert all(specs[r.run_id].optim.batch_size == data["online"]["optim"]["batch_size"] for r in runs)
 
 
-def test_online_pilots_differ_from_the_online_recipes_on_only_in_lr_or_length(tmp_path):
-    """docs/studies/online-on-pilots.yaml: recipes/online.yaml's ON, one block at critic lr 3e-4 and two at 60
-    and 120 bins, from the same warm start; every other setting is the recipe's, so its runs compare with reports/online."""
+def _blocks(reference: dict) -> dict:
+    """The changes each shipped study of recipes/online.yaml's ON makes to the recipe's settings."""
+    return {
+        "online-on-pilots": {"lr3e-4": {"optim": {**reference["optim"], "lr": 3.0e-4}}, "bins60": {"bins": 60},
+                             "bins120": {"bins": 120}},
+        # the same bins with no training steps: as the recipe, with epsilon 0, with the greedy rule, over 120 bins
+        "online-no-learning": {
+            "no-training": {"train_steps_per_attempt": 0},
+            "no-training-eps0": {"train_steps_per_attempt": 0,
+                                 "exploration": {**reference["exploration"], "epsilon": 0.0}},
+            "no-training-greedy": {"train_steps_per_attempt": 0,
+                                   "exploration": {**reference["exploration"], "rule": "greedy"}},
+            "no-training-bins120": {"train_steps_per_attempt": 0, "bins": 120}},
+    }
+
+
+@pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning"])
+def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change_only(tmp_path, study):
+    """docs/studies/online-on-pilots.yaml (ON at critic lr 3e-4, 60 and 120 bins) and online-no-learning.yaml (the
+    control: ON's bins without training) start from the recipe's warm start, 2 seeds per block, and change only
+    what their block names, so that their runs compare with reports/online."""
     from sslbench.online.recipe import base_config, load_online_recipe, plan_online
 
     online = load_online_recipe(ROOT / "recipes" / "online.yaml")
-    pilots = load_online_recipe(ROOT / "docs" / "studies" / "online-on-pilots.yaml")
-    assert pilots.pretrain == online.pretrain and pilots.online == online.online
-    runs, specs, _ = plan_online(pilots, "pilots", tmp_path, "fp")
-    assert sorted((r.block, r.axes["seed"]) for r in runs) == [("bins120", 0), ("bins120", 1), ("bins60", 0),
-                                                              ("bins60", 1), ("lr3e-4", 0), ("lr3e-4", 1)]
+    other = load_online_recipe(ROOT / "docs" / "studies" / f"{study}.yaml")
+    assert other.pretrain == online.pretrain and other.online == online.online
+    runs, specs, _ = plan_online(other, study, tmp_path, "fp")
     reference = base_config(online).model_dump()
-    for r in runs:
-        cfg = specs[r.run_id]
-        assert cfg.ssl.variant == "on"
-        changed = {"lr3e-4": ("optim", {**reference["optim"], "lr": 3.0e-4}),
-                   "bins60": ("bins", 60), "bins120": ("bins", 120)}[r.block]
-        got = cfg.model_dump()
-        assert got[changed[0]] == changed[1]
-        assert {k: v for k, v in got.items() if k not in (changed[0], "seed", "ssl")} == \
-            {k: v for k, v in reference.items() if k not in (changed[0], "seed", "ssl")}
-
-
-def test_online_control_is_the_online_recipes_on_without_training(tmp_path):
-    """docs/studies/online-no-learning.yaml: recipes/online.yaml's ON on the same bins with no training steps, as
-    the recipe, with epsilon 0, with the greedy rule, and over 120 bins; nothing else differs."""
-    from sslbench.online.recipe import base_config, load_online_recipe, plan_online
-
-    online = load_online_recipe(ROOT / "recipes" / "online.yaml")
-    control = load_online_recipe(ROOT / "docs" / "studies" / "online-no-learning.yaml")
-    assert control.pretrain == online.pretrain and control.online == online.online
-    runs, specs, _ = plan_online(control, "control", tmp_path, "fp")
-    reference = base_config(online).model_dump()
-    blocks = {"no-training": {}, "no-training-eps0": {"exploration": {**reference["exploration"], "epsilon": 0.0}},
-              "no-training-greedy": {"exploration": {**reference["exploration"], "rule": "greedy"}},
-              "no-training-bins120": {"bins": 120}}
+    blocks = _blocks(reference)[study]
     assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
     for r in runs:
         got = specs[r.run_id].model_dump()
-        assert got["train_steps_per_attempt"] == 0 and got["ssl"]["variant"] == "on"
-        expected = {**reference, **blocks[r.block], "train_steps_per_attempt": 0}
+        assert got["ssl"]["variant"] == "on"
+        expected = {**reference, **blocks[r.block]}
         assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
             {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
