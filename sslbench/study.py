@@ -278,7 +278,7 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
             for s, seed in wave:
                 run_setting(study, s, seed, runs, progress)
         else:
-            from sslbench.runner.engines import stop_children, worker_init
+            from sslbench.runner.engines import stop_until_done, worker_init
 
             ctx = multiprocessing.get_context("spawn")
             # one fresh process per setting (nothing a setting leaves in its process reaches the next); the
@@ -294,11 +294,13 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
                 except BaseException:
                     for f in futures:
                         f.cancel()
-                    stop_children()
+                    stop_until_done(futures)
                     raise
-                first = next((e for e in errors if e is not None), None)
-                if first is not None:
-                    raise first
+                failed = [(item, e) for item, e in zip(wave, errors) if e is not None]
+                for (s, seed), e in failed[1:]:
+                    log(f"{s.name} seed {seed} failed too: {e}")
+                if failed:
+                    raise failed[0][1]
         todo = [item for item in todo if item not in wave]
 
 

@@ -230,9 +230,13 @@ def _engine_with_a_sleeper():
     engine = LocalEngine(EngineOptions(workers=1, threads=1))
     fut = engine.pool.submit(time.sleep, 120)
     engine.futures[fut] = [{"name": "sleeper"}]
+    import multiprocessing
+
     deadline = time.monotonic() + 30
-    while not fut.running() and time.monotonic() < deadline:
+    while not (fut.running() and multiprocessing.active_children()) and time.monotonic() < deadline:
         time.sleep(0.05)
+    time.sleep(1.0)  # the worker has taken the task (running() is true once it is queued)
+    assert fut.running()
     return engine, fut
 
 

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from pydantic import Field
 
@@ -241,12 +241,18 @@ class LocalEngine:
             raise SystemExit(128 + self._signal)  # also when the signal came after the last poll
 
     def _stop_workers(self) -> None:
-        """Stop every worker until no run is left in flight (the pool may start one for a queued run meanwhile)."""
-        for _ in range(10):
-            stop_children()
-            if all(f.done() for f in self.futures):
-                break
-            time.sleep(0.1)
+        stop_until_done(self.futures)
+
+
+def stop_until_done(futures: Iterable[cf.Future], timeout_s: float = 60.0) -> None:
+    """Stop the workers until none of ``futures`` is in flight: a pool starts a fresh worker for a queued task
+    when one exits, and a task it has queued can no longer be cancelled, so one round of :func:`stop_children`
+    is not enough (the fresh worker would run its task to the end while the pool's shutdown waits)."""
+    futures = list(futures)
+    deadline = time.monotonic() + timeout_s
+    while not all(f.done() for f in futures) and time.monotonic() < deadline:
+        stop_children()
+        time.sleep(0.1)
 
 
 def stop_children(grace_s: float = 5.0) -> None:
