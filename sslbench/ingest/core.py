@@ -387,7 +387,6 @@ def _ingest_one(path: Path, target: _Store, resolution, bounds, ros2_topics, tol
             for raw, ep, drops in episodes:
                 bar.advance(task, len(raw.attempts))
                 if batch.has(raw.episode_id):
-                    result.episodes_skipped += 1
                     batch.skip(raw.episode_id)
                     continue
                 if not raw.attempts:
@@ -450,8 +449,9 @@ class _Batch:
         return episode_id in self.waiting or (store is not None and store.has_episode(episode_id))
 
     def skip(self, episode_id: str) -> None:
-        """An episode of the log that is in the store already (or waiting to go in)."""
+        """An episode of the log that is in the store already (or waiting to go in): recorded and counted skipped."""
         self.ids.append(episode_id)
+        self.result.episodes_skipped += 1
 
     def add(self, ep) -> None:
         self.episodes.append(ep)
@@ -491,13 +491,13 @@ class _Batch:
         except BaseException:
             self.refused = True  # not tried again by finish(): its error is the one to report
             raise
-        episodes, waiting = self.episodes, self.waiting
+        episodes = self.episodes
         self.episodes, self.bytes = [], 0
         # the record as of now, made here: the main thread goes on adding to both
         ids, dropped = list(self.ids), self.result.attempts_dropped
-        self.writing = self.writer.submit(self._append_all, store, episodes, waiting, ids, dropped)
+        self.writing = self.writer.submit(self._append_all, store, episodes, ids, dropped)
 
-    def _append_all(self, store, episodes: list, waiting: set[str], ids: list[str], dropped: int) -> None:
+    def _append_all(self, store, episodes: list, ids: list[str], dropped: int) -> None:
         try:
             self._append(store, episodes, ids, dropped)
         except UserError:
@@ -508,7 +508,7 @@ class _Batch:
             for ep in episodes:
                 self._append(store, [ep], ids, dropped)
         finally:
-            waiting.difference_update(ep.episode_id for ep in episodes)
+            self.waiting.difference_update(ep.episode_id for ep in episodes)
 
     def _append(self, store, episodes: list, ids: list[str], dropped: int) -> None:
         # the log's record (its episodes up to the last of these, in the log's order) goes in the same atomic

@@ -218,18 +218,16 @@ class LocalEngine:
 
     def _raise_if_interrupted(self) -> None:
         if self._signal is not None:
-            raise SystemExit(128 + self._signal)  # unwinds to close(); no traceback, and no 'Aborted' from the CLI
+            raise SystemExit(128 + self._signal)  # in poll() unwinds to close(); no traceback, no 'Aborted' from the CLI
 
     def close(self) -> None:
         """Shut the pool down. Runs still in flight (after a signal, or when the caller stopped polling on an
         error of its own) are stopped rather than waited for; after a signal, say so and exit 128 + its number."""
         for fut in self.futures:
             fut.cancel()
-        in_flight = [f for f in self.futures if not f.done()]
         stopped = self.running()
         try:
-            if in_flight:
-                self._stop_workers()
+            stop_until_done(self.futures)  # returns at once when none is in flight
             self.pool.shutdown(wait=True, cancel_futures=True)
         finally:
             for sig, handler in self._previous_handlers.items():
@@ -238,10 +236,7 @@ class LocalEngine:
         if self._signal is not None:
             print(f"interrupted: {stopped} run{'s' if stopped != 1 else ''} in flight stopped; rerun the same "
                   "command to resume", file=sys.stderr, flush=True)
-            raise SystemExit(128 + self._signal)  # also when the signal came after the last poll
-
-    def _stop_workers(self) -> None:
-        stop_until_done(self.futures)
+            self._raise_if_interrupted()  # also when the signal came after the last poll
 
 
 def stop_until_done(futures: Iterable[cf.Future], timeout_s: float = 60.0) -> None:
