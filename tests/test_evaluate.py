@@ -176,6 +176,7 @@ def test_evaluate_cli_data_json_and_absent_dense(gt_data, tmp_path, cli):
     (["--sim", "--resolution", "32"], "trained on 16x16"),
     (["--data", "MISSING"], "no such dataset"),
     (["--sim", "--camera", "big"], "--camera"),
+    (["--ceiling"], "--ceiling plays simulated bins"),
 ])
 def test_evaluate_bad_input_is_one_line(gt_data, tmp_path, cli, args, message):
     from sslbench.train import train
@@ -209,3 +210,79 @@ def test_closed_loop_evaluation_plays_the_same_bins_for_every_policy(tmp_path):
     assert baseline_rates(cfg, tmp_path) == json.loads(cached[0].read_text())["results"]
     again = run_policy(cfg, baseline_policy("heuristic", cfg))
     assert again["successes"] == res["heuristic"]["successes"]  # deterministic for the scene seed
+
+
+def _gt_observation(graspable: list[tuple[int, int]], size: int = 16):
+    """A 16x16 state: one object (height 5 cm) over the centre, ground truth graspable at ``graspable``."""
+    from sslbench.sim.policies import Observation
+
+    height = np.zeros((size, size), np.float32)
+    height[5:11, 5:11] = 0.05
+    gt_q = np.zeros((size, size), np.float32)
+    for rc in graspable:
+        gt_q[rc] = 1.0
+    gt_action = np.random.default_rng(0).uniform(-0.5, 0.5, (size, size, 3)).astype(np.float32)
+    return Observation(np.zeros((size, size, 3), np.uint8), height, np.zeros((size, size, 3), np.float32), 0.01,
+                       gt_q=gt_q, gt_action=gt_action)
+
+
+def _quality_peaked_at(rc, size: int = 16):
+    """A model whose Q rises towards ``rc`` and whose actor says (0.1, 0.2, 0.3) everywhere."""
+    rows, cols = np.mgrid[:size, :size]
+    q = (1.0 / (1.0 + (rows - rc[0]) ** 2 + (cols - rc[1]) ** 2)).astype(np.float32)
+    euler = np.broadcast_to(np.float32([0.1, 0.2, 0.3]), (size, size, 3)).copy()
+    return lambda color, height, normals: (q, euler)
+
+
+def test_the_oracle_takes_a_graspable_pixel_and_the_true_action():
+    from sslbench.sim.evaluate import OraclePolicy
+
+    rng = np.random.default_rng(0)
+    obs = _gt_observation([(6, 7), (9, 9), (0, 0)])  # (0, 0) is outside the inner bin: never taken
+    picks = {OraclePolicy()(obs, rng).pixel for _ in range(40)}
+    assert picks == {(6, 7), (9, 9)}
+    choice = OraclePolicy()(obs, rng)
+    np.testing.assert_allclose(choice.euler, obs.gt_action[choice.pixel])
+    nothing = _gt_observation([])  # nothing graspable: some object pixel
+    assert all(nothing.height[OraclePolicy()(nothing, rng).pixel] > 0 for _ in range(10))
+
+
+def test_each_half_of_the_ceiling_replaces_one_head_by_the_ground_truth():
+    from sslbench.sim.evaluate import GroundTruthHalf
+
+    rng = np.random.default_rng(0)
+    obs = _gt_observation([(6, 6), (10, 10)])
+    model = _quality_peaked_at((9, 9))  # its argmax (9, 9) is not graspable; (10, 10) is nearest among those
+    action = GroundTruthHalf(model, "action", taboo_radius_m=0.02)(obs, rng)
+    assert action.pixel == (9, 9)
+    np.testing.assert_allclose(action.euler, obs.gt_action[9, 9])
+    pixels = GroundTruthHalf(model, "pixels", taboo_radius_m=0.02)
+    choice = pixels(obs, rng)
+    assert choice.pixel == (10, 10)
+    np.testing.assert_allclose(choice.euler, [0.1, 0.2, 0.3])
+    pixels.record(choice.pixel, False)  # the taboo still applies: the next graspable pixel by Q
+    assert pixels(obs, rng).pixel == (6, 6)
+    pixels.record((6, 6), False)  # every graspable pixel taboo: the model's own choice among the rest
+    assert pixels(obs, rng).pixel == (8, 9)  # (8, 9) and (9, 8) tie: the first in row-major order
+
+
+def test_a_ceiling_evaluation_gives_its_policies_the_ground_truth_of_each_scene(tmp_path):
+    from sslbench.model.checkpoint import Policy
+    from sslbench.sim.evaluate import CEILING_POLICIES, OraclePolicy, SimEvalConfig, evaluate_model, run_policy
+
+    cfg = SimEvalConfig(resolution=16, attempts=4, camera_width=80, camera_height=60, objects="3")
+    res = evaluate_model(Policy(ConvSAC(TINY)), cfg, cache_dir=tmp_path, ceiling=True)
+    assert tuple(res["ceiling"]) == CEILING_POLICIES
+    assert all(r["attempts"] == 4 for r in res["ceiling"].values())
+    assert "ceiling" not in evaluate_model(Policy(ConvSAC(TINY)), cfg, cache_dir=tmp_path)
+
+    seen = []
+
+    class Spy(OraclePolicy):
+        def __call__(self, obs, rng):
+            seen.append((obs.gt_q.shape, obs.gt_action.shape, float(obs.gt_q.max())))
+            return super().__call__(obs, rng)
+
+    assert run_policy(cfg, Spy())["successes"] == res["ceiling"]["oracle"]["successes"]
+    assert len(seen) == 4 and all(s[:2] == ((16, 16), (16, 16, 3)) for s in seen)
+    assert any(s[2] == 1.0 for s in seen)  # the bins have graspable pixels

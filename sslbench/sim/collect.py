@@ -172,7 +172,9 @@ def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None
     attempt goes to) and closed-loop evaluation (no log). The scene, the policy's draws and the depth noise
     come from ``(cfg.seed, index)`` alone, in the same order with or without a log, so an evaluation
     replays exactly the bins a collection with the same settings would log. ``policy.reset()`` /
-    ``policy.record(pixel, success)`` are called when the policy has them (the failure taboo)."""
+    ``policy.record(pixel, success)`` are called when the policy has them (the failure taboo). With
+    ``with_gt`` every observation carries the scene's dense ground truth (``obs.gt_q``, ``obs.gt_action``),
+    computed before the policy chooses; the log records it too."""
     from contextlib import nullcontext
 
     from sslbench.geometry import pixel_to_world
@@ -216,6 +218,7 @@ def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None
                 obs = observe(color, depth, cam, bounds, pixel_size)
                 gt = (ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction, margin_deg=cfg.gt_margin_deg)
                       if with_gt else (None, None))
+                obs.gt_q, obs.gt_action = gt
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
                 target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point

@@ -82,8 +82,10 @@ def evaluate_on_data(net, data: str | Path, split: str = "eval", device: str = "
     return out
 
 
-def evaluate_in_sim(net, ckpt: dict, cfg, cache_dir: str | Path | None = None, progress: bool = False) -> dict:
-    """Closed-loop greedy success of ``net`` on the bins of ``cfg`` (:class:`SimEvalConfig`)."""
+def evaluate_in_sim(net, ckpt: dict, cfg, cache_dir: str | Path | None = None, progress: bool = False,
+                    ceiling: bool = False) -> dict:
+    """Closed-loop greedy success of ``net`` on the bins of ``cfg`` (:class:`SimEvalConfig`); with ``ceiling``
+    also the ground-truth policies of :func:`sslbench.sim.evaluate.evaluate_model`."""
     from sslbench.model.checkpoint import Policy
     from sslbench.sim.evaluate import check_scenes_match, evaluate_model
 
@@ -93,4 +95,4 @@ def evaluate_in_sim(net, ckpt: dict, cfg, cache_dir: str | Path | None = None, p
         raise UserError("the checkpoint does not record the heightmap size it was trained on; pass --resolution")
     check_scenes_match(int(net.encoder.down[0][0].weight.shape[1]), resolution, trained, "evaluate --sim")
     cfg = cfg.model_copy(update={"resolution": resolution})
-    return evaluate_model(Policy(net), cfg, cache_dir=cache_dir, progress=progress)
+    return evaluate_model(Policy(net), cfg, cache_dir=cache_dir, progress=progress, ceiling=ceiling)
