@@ -235,7 +235,7 @@ def _quality_peaked_at(rc, size: int = 16):
 
 
 def test_the_oracle_takes_a_graspable_pixel_and_the_true_action():
-    from sslbench.sim.evaluate import OraclePolicy
+    from sslbench.sim.ceiling import OraclePolicy
 
     rng = np.random.default_rng(0)
     obs = _gt_observation([(6, 7), (9, 9), (0, 0)])  # (0, 0) is outside the inner bin: never taken
@@ -248,7 +248,7 @@ def test_the_oracle_takes_a_graspable_pixel_and_the_true_action():
 
 
 def test_each_half_of_the_ceiling_replaces_one_head_by_the_ground_truth():
-    from sslbench.sim.evaluate import GroundTruthHalf
+    from sslbench.sim.ceiling import GroundTruthHalf
 
     rng = np.random.default_rng(0)
     obs = _gt_observation([(6, 6), (10, 10)])
@@ -264,17 +264,26 @@ def test_each_half_of_the_ceiling_replaces_one_head_by_the_ground_truth():
     assert pixels(obs, rng).pixel == (6, 6)
     pixels.record((6, 6), False)  # every graspable pixel taboo: the model's own choice among the rest
     assert pixels(obs, rng).pixel == (8, 9)  # (8, 9) and (9, 8) tie: the first in row-major order
+    pixels.reset()  # a new bin: no taboo
+    assert pixels(obs, rng).pixel == (10, 10)
+    lowest = _gt_observation([(4, 4)])  # the graspable pixel is where the model's Q is lowest
+    assert GroundTruthHalf(model, "pixels", taboo_radius_m=0.02)(lowest, rng).pixel == (4, 4)
 
 
 def test_a_ceiling_evaluation_gives_its_policies_the_ground_truth_of_each_scene(tmp_path):
     from sslbench.model.checkpoint import Policy
-    from sslbench.sim.evaluate import CEILING_POLICIES, OraclePolicy, SimEvalConfig, evaluate_model, run_policy
+    from sslbench.sim.ceiling import CEILING_POLICIES, OraclePolicy
+    from sslbench.sim.evaluate import SimEvalConfig, evaluate_model, run_policy
 
     cfg = SimEvalConfig(resolution=16, attempts=4, camera_width=80, camera_height=60, objects="3")
-    res = evaluate_model(Policy(ConvSAC(TINY)), cfg, cache_dir=tmp_path, ceiling=True)
-    assert tuple(res["ceiling"]) == CEILING_POLICIES
+    torch.manual_seed(0)
+    model = Policy(ConvSAC(TINY))
+    res = evaluate_model(model, cfg, cache_dir=tmp_path, ceiling=True)
+    assert tuple(res["ceiling"]) == tuple(CEILING_POLICIES)
     assert all(r["attempts"] == 4 for r in res["ceiling"].values())
-    assert "ceiling" not in evaluate_model(Policy(ConvSAC(TINY)), cfg, cache_dir=tmp_path)
+    plain = evaluate_model(model, cfg, cache_dir=tmp_path)
+    assert "ceiling" not in plain
+    assert (plain["successes"], plain["reasons"]) == (res["successes"], res["reasons"])
 
     seen = []
 
@@ -286,3 +295,16 @@ def test_a_ceiling_evaluation_gives_its_policies_the_ground_truth_of_each_scene(
     assert run_policy(cfg, Spy())["successes"] == res["ceiling"]["oracle"]["successes"]
     assert len(seen) == 4 and all(s[:2] == ((16, 16), (16, 16, 3)) for s in seen)
     assert any(s[2] == 1.0 for s in seen)  # the bins have graspable pixels
+
+
+def test_computing_the_ground_truth_leaves_the_bins_and_the_draws_as_they_were():
+    from sslbench.sim.evaluate import SimEvalConfig, run_policy
+    from sslbench.sim.policies import HeuristicPolicy
+
+    class WithGroundTruth(HeuristicPolicy):
+        needs_ground_truth = True
+
+    cfg = SimEvalConfig(resolution=16, attempts=6, camera_width=80, camera_height=60, objects="3")
+    plain, with_gt = run_policy(cfg, HeuristicPolicy(epsilon=0.3)), run_policy(cfg, WithGroundTruth(epsilon=0.3))
+    for k in ("successes", "bins", "bins_cleared", "reasons"):
+        assert plain[k] == with_gt[k]

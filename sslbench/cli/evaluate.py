@@ -19,10 +19,10 @@ def evaluate(
     split: str = typer.Option("eval", "--split", help="Split of --data to score."),
     sim: bool = typer.Option(False, "--sim", help="Closed-loop greedy success in the simulator, beside the "
                                                   "heuristic's and a random policy's on the same bins."),
-    ceiling: bool = typer.Option(False, "--ceiling", help="--sim also plays, on the same bins, the ground truth's "
-                                 "own grasps (the simulator's ceiling) and the model with one head replaced by the "
-                                 "ground truth (its pixel with the true action; its actor on truly graspable "
-                                 "pixels): which head holds it back. A diagnostic: a robot has no ground truth."),
+    ceiling: bool = typer.Option(False, "--ceiling", help="--sim also plays, on the same bins, the ground "
+                                 "truth's own grasps (a reference for what the simulator allows) and the model "
+                                 "with one head replaced by the ground truth (its pixel with the true action; its "
+                                 "actor on truly graspable pixels): which head holds it back. A diagnostic: a robot has no ground truth."),
     scene_set: str = typer.Option("online", "--scene-set", help="--sim bins: online (10-12 everyday objects) or offline."),
     objects: str = typer.Option(None, "--objects", help="--sim objects per bin, N or LO-HI (online 10-12, offline 4)."),
     attempts: int = typer.Option(100, "--attempts", help="--sim grasp attempts in all."),
@@ -69,6 +69,8 @@ def _print(out: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from sslbench.sim.ceiling import CEILING_POLICIES
+
     console = Console()
     if "data" in out:
         d = out["data"]
@@ -105,35 +107,27 @@ def _print(out: dict) -> None:
         for name in ("heuristic", "random"):
             b = s[name]
             t.add_row(name, f"{b['success_rate']:.1%}", f"{b['bins_cleared']}/{b['bins']}")
-        for name, label in CEILING_LABELS.items():
-            if name in s.get("ceiling", {}):
-                b = s["ceiling"][name]
-                t.add_row(label, f"{b['success_rate']:.1%}", f"{b['bins_cleared']}/{b['bins']}")
+        for name, b in s.get("ceiling", {}).items():
+            t.add_row(CEILING_POLICIES[name], f"{b['success_rate']:.1%}", f"{b['bins_cleared']}/{b['bins']}")
         console.print(t)
         if "ceiling" in s:
-            console.print(_reasons_table([("model", s), *((k, s["ceiling"][k]) for k in CEILING_LABELS
-                                                           if k in s["ceiling"])]))
-
-
-#: ``evaluate --sim --ceiling``: the rows of the closed-loop table (sslbench.sim.evaluate.CEILING_POLICIES)
-CEILING_LABELS = {"oracle": "ground truth (pixel and action)",
-                  "model_pixel_gt_action": "model's pixel, ground-truth action",
-                  "gt_pixels_model_action": "model on ground-truth-graspable pixels"}
+            console.print(_reasons_table([("model", s), *((CEILING_POLICIES[k], r) for k, r in s["ceiling"].items())]))
 
 
 def _reasons_table(results: list[tuple[str, dict]]):
     """Failed attempts by reason (sslbench.sim.suction.PICK_REASONS), one column per policy."""
     from rich.table import Table
 
-    short = {"model": "model", "oracle": "ground truth", "model_pixel_gt_action": "model pixel, GT action",
-             "gt_pixels_model_action": "model on GT pixels"}
-    reasons = sorted({k for _, r in results for k in r["reasons"] if k != "sealed"},
-                     key=lambda k: -sum(r["reasons"].get(k, 0) for _, r in results))
+    totals: dict[str, int] = {}
+    for _, r in results:
+        for k, v in r["reasons"].items():
+            if k != "sealed":
+                totals[k] = totals.get(k, 0) + v
     t = Table(title="failed attempts by reason")
     t.add_column("reason")
-    for name, _ in results:
-        t.add_column(short[name], justify="right")
-    for k in reasons:
+    for label, _ in results:
+        t.add_column(label, justify="right")
+    for k in sorted(totals, key=lambda k: (-totals[k], k)):
         t.add_row(k, *(str(r["reasons"].get(k, 0)) for _, r in results))
     return t
 

@@ -218,7 +218,7 @@ class LocalEngine:
 
     def _raise_if_interrupted(self) -> None:
         if self._signal is not None:
-            raise SystemExit(128 + self._signal)  # in poll() unwinds to close(); no traceback, no 'Aborted' from the CLI
+            raise SystemExit(128 + self._signal)  # no traceback, no 'Aborted' from the CLI (in poll(): unwinds to close())
 
     def close(self) -> None:
         """Shut the pool down. Runs still in flight (after a signal, or when the caller stopped polling on an

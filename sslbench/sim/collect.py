@@ -216,9 +216,9 @@ def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None
                     break
                 color, depth = frame()
                 obs = observe(color, depth, cam, bounds, pixel_size)
-                gt = (ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction, margin_deg=cfg.gt_margin_deg)
-                      if with_gt else (None, None))
-                obs.gt_q, obs.gt_action = gt
+                if with_gt:
+                    obs.gt_q, obs.gt_action = ground_truth_maps(cell, bounds, pixel_size, shape, cfg.suction,
+                                                                margin_deg=cfg.gt_margin_deg)
                 choice = policy(obs, policy_rng)
                 xy = pixel_to_world(np.asarray(choice.pixel), bounds, pixel_size)
                 target = np.array([xy[0], xy[1], bounds[2, 0] + obs.height[choice.pixel]])  # the commanded point
@@ -229,7 +229,7 @@ def play_episode(cfg: CollectConfig, index: int, cap: int, policy, open_log=None
                               "explored": bool(choice.explored), "objects_left": len(cell.objects),
                               "contact": [round(float(v), 6) for v in pick.contact]}
                     log.attempt(color, depth, target, choice.euler, pick.success, pixel=choice.pixel,
-                                gt_q=gt[0], gt_action=gt[1], **extras)
+                                gt_q=obs.gt_q, gt_action=obs.gt_action, **extras)
                 outcomes.append({"success": bool(pick.success), "reason": pick.reason, "pixel": choice.pixel})
                 if hasattr(policy, "record"):
                     policy.record(choice.pixel, bool(pick.success))

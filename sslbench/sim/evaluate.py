@@ -21,19 +21,8 @@ repeat it until the bin's attempts are used up). The policies, all on the same b
   on 200 attempts at 64x64), so the stronger of the two is the baseline;
 - ``random``: :class:`sslbench.sim.policies.RandomPolicy` (a random inner pixel and orientation; no taboo).
 
-With ``ceiling=True`` (``sslbench evaluate --sim --ceiling``) three more policies play the same bins, each
-reading the scene's dense ground truth (:mod:`sslbench.sim.groundtruth`, computed before every choice), to
-show how far the simulator lets a policy go and which of the model's two heads holds it back:
-
-- ``oracle``: a uniformly random ground-truth-graspable pixel of the inner bin (any object pixel when none
-  is) with the ground truth's head-on action there (:class:`OraclePolicy`; no taboo, its draw varies);
-- ``model_pixel_gt_action``: the model's greedy pixel (argmax Q with the taboo) with the ground truth's
-  action there instead of the actor's: what the critic's choice of pixel is worth with a perfect actor;
-- ``gt_pixels_model_action``: the model's greedy rule restricted to ground-truth-graspable pixels (ranked
-  by its own Q, the rest of the bin only when none is allowed) with the actor's action: what the actor
-  (and the critic's ranking among good pixels) is worth with a perfect yes/no map.
-
-Ground truth is not a robot's: these are diagnostics of a simulated policy, never part of a result table.
+With ``ceiling=True`` (``sslbench evaluate --sim --ceiling``) the policies of :mod:`sslbench.sim.ceiling`,
+which read the scene's dense ground truth, play the same bins too.
 
 The default scene seed (:data:`HELD_OUT_SEED`) is one no recipe collects training data with.
 """
@@ -91,67 +80,6 @@ def greedy_policy(quality: Callable, taboo_radius_m: float):
     from sslbench.sim.policies import ModelPolicy
 
     return ModelPolicy(quality, epsilon=0.0, taboo_radius_m=taboo_radius_m)
-
-
-class OraclePolicy:
-    """The ground truth's own grasp: a uniformly random graspable pixel (``obs.gt_q`` = 1) of the inner bin,
-    any object pixel when none is, with ``obs.gt_action`` there."""
-
-    needs_ground_truth = True
-
-    def __call__(self, obs, rng: np.random.Generator):
-        from sslbench.sim.policies import Choice, inner_mask, object_mask, random_pixel
-
-        inner = inner_mask(obs.gt_q.shape)
-        graspable = (obs.gt_q > 0.5) & inner
-        pixel = random_pixel(graspable if graspable.any() else object_mask(obs.height) & inner, rng)
-        return Choice(pixel, np.asarray(obs.gt_action[pixel], dtype=np.float64), float(obs.gt_q[pixel]), False)
-
-
-class GroundTruthHalf:
-    """The model's greedy rule (:func:`greedy_policy`) with one of its heads replaced by the ground truth:
-    ``part="action"`` keeps its pixel and takes the ground truth's action there; ``part="pixels"`` ranks
-    ground-truth-graspable pixels above every other pixel (by the model's Q within each group) and keeps
-    the actor's action."""
-
-    needs_ground_truth = True
-
-    def __init__(self, quality: Callable, part: Literal["action", "pixels"], taboo_radius_m: float):
-        self.quality, self.part = quality, part
-        self._obs = None
-        self._rule = greedy_policy(self._mixed, taboo_radius_m)
-
-    def _mixed(self, color, height, normals):
-        q, euler = self.quality(color, height, normals)
-        q = np.asarray(q, dtype=np.float32)
-        if self.part == "action":
-            return q, self._obs.gt_action
-        lift = np.float32(np.ptp(q) + 1.0)  # every graspable pixel above every other, order within kept
-        return np.where(self._obs.gt_q > 0.5, q + lift, q), euler
-
-    def reset(self) -> None:
-        self._rule.reset()
-
-    def record(self, pixel: tuple[int, int], success: bool) -> None:
-        self._rule.record(pixel, success)
-
-    def __call__(self, obs, rng: np.random.Generator):
-        self._obs = obs
-        return self._rule(obs, rng)
-
-
-#: the ceiling policies of :func:`evaluate_model` (``ceiling=True``), in the order they are played
-CEILING_POLICIES = ("oracle", "model_pixel_gt_action", "gt_pixels_model_action")
-
-
-def ceiling_policy(name: str, quality: Callable, cfg: SimEvalConfig):
-    if name == "oracle":
-        return OraclePolicy()
-    if name == "model_pixel_gt_action":
-        return GroundTruthHalf(quality, "action", cfg.taboo_radius_m)
-    if name == "gt_pixels_model_action":
-        return GroundTruthHalf(quality, "pixels", cfg.taboo_radius_m)
-    raise ValueError(name)
 
 
 def _collect_config(cfg: SimEvalConfig):
@@ -227,8 +155,10 @@ def evaluate_model(policy_net, cfg: SimEvalConfig, cache_dir: str | Path | None 
     heuristic's and the random policy's on the same bins. Keys: ``success_rate``, ``heuristic_success_rate``,
     ``random_success_rate``, ``attempts``, ``successes``, ``bins``, ``bins_cleared``, ``reasons`` and the
     baselines' ``heuristic`` / ``random`` result dicts, ``config``; with ``ceiling`` also ``ceiling``: the
-    result dict of each of :data:`CEILING_POLICIES` on the same bins (see the module docstring)."""
-    names = CEILING_POLICIES if ceiling else ()
+    result dict of each of :data:`sslbench.sim.ceiling.CEILING_POLICIES` on the same bins."""
+    from sslbench.sim.ceiling import CEILING_POLICIES, ceiling_policy
+
+    names = tuple(CEILING_POLICIES) if ceiling else ()
     bar = _bar(progress, cfg.attempts * (1 + len(names)))
     with bar:
         model = run_policy(cfg, greedy_policy(policy_net, cfg.taboo_radius_m), progress=bar.advance_to)
