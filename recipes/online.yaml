@@ -5,6 +5,8 @@
 # Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
 # recipe's success fell in every run (the sparse actor loss moved the actor off the seal cone); here the actor
 # stays the warm start's (actor_lr 0) and the critic learns at 1e-4, the replay holds the latest 500 attempts.
+# The critic's map is anchored to the warm start's away from the labelled pixels (anchor_weight 10, not in the
+# paper): without it the sparse fine-tune let the map drift and tripled the failures on edges and the bin.
 description: "Table II (quick): online learning in simulation, 64x64, 30 bins of 10-12 objects, 2 seeds, from the shared warm start"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
@@ -34,7 +36,7 @@ online:                         # sslbench.online.OnlineConfig: the defaults of 
   policy_net: train
   exploration: {rule: epsilon_greedy, epsilon: 0.05, taboo_radius_m: 0.02}
   sim: {objects: "10-12", scene_set: online, resolution: 64}
-  optim: {lr: 1.0e-4, actor_lr: 0.0, batch_size: 4}   # paper: 1e-5 for actor and critic (docs/learning.md)
+  optim: {lr: 1.0e-4, actor_lr: 0.0, batch_size: 4, anchor_weight: 10.0}   # paper: 1e-5 for both heads, no anchor
   augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}   # the paper's 10/30 px at 128, scaled to 64
   dataset: true                 # ingest each run's episode logs into RUN_DIR/dataset at the end
 grid:

@@ -128,6 +128,8 @@ def _blocks(reference: dict) -> dict:
     return {
         "online-on-pilots": {"lr3e-4": {"optim": {**reference["optim"], "lr": 3.0e-4}}, "bins60": {"bins": 60},
                              "bins120": {"bins": 120}},
+        "online-anchor-pilots": {"anchor1": {"optim": {**reference["optim"], "anchor_weight": 1.0}},
+                                 "anchor10": {"optim": {**reference["optim"], "anchor_weight": 10.0}}},
         # the same bins with no training steps: as the recipe, with epsilon 0, with the greedy rule, over 120 bins
         "online-no-learning": {
             "no-training": {"train_steps_per_attempt": 0},
@@ -139,14 +141,16 @@ def _blocks(reference: dict) -> dict:
     }
 
 
-@pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning"])
+@pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning", "online-anchor-pilots"])
 def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change_only(tmp_path, study):
-    """docs/studies/online-on-pilots.yaml (ON at critic lr 3e-4, 60 and 120 bins) and online-no-learning.yaml (the
-    control: ON's bins without training) start from the recipe's warm start, 2 seeds per block, and change only
-    what their block names, so that their runs compare with reports/online."""
+    """docs/studies/online-on-pilots.yaml (ON at critic lr 3e-4, 60 and 120 bins), online-no-learning.yaml (the
+    control: ON's bins without training) and online-anchor-pilots.yaml (the warm-start anchor at 1 and 10) start
+    from the recipe's warm start, 2 seeds per block, and change only what their block names, against the recipe as
+    it was before its anchor (all three were run then), so that their runs compare with reports/online."""
     from sslbench.online.recipe import base_config, load_online_recipe, plan_online
 
     online = load_online_recipe(ROOT / "recipes" / "online.yaml")
+    assert online.online["optim"].pop("anchor_weight") == 10.0  # the recipe before its anchor
     other = load_online_recipe(ROOT / "docs" / "studies" / f"{study}.yaml")
     assert other.pretrain == online.pretrain and other.online == online.online
     runs, specs, _ = plan_online(other, study, tmp_path, "fp")

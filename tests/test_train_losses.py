@@ -129,3 +129,18 @@ def test_dense_pretraining_critic_loss_is_finite_at_saturated_pixels():
     (g,) = torch.autograd.grad(loss, z)
     assert torch.isfinite(loss) and torch.isfinite(g).all()
     assert torch.allclose(g, (torch.sigmoid(z.detach()) - gt) / 4, atol=1e-7)
+
+
+def test_anchor_loss_by_hand_and_excludes_the_labeled_pixel():
+    q0 = torch.tensor([[[0.8, 0.2], [0.5, 0.1]]])
+    q = torch.tensor([[[0.6, 0.2], [0.5, 0.9]]])
+    unlabeled = torch.tensor([[[True, True], [True, False]]])
+    # soft-target BCE(Q_0, Q) summed over the 3 unlabeled pixels, divided by N_u = 3
+    bce = [-(t * L(p) + (1 - t) * L(1 - p)) for t, p in ((0.8, 0.6), (0.2, 0.2), (0.5, 0.5))]
+    logit = torch.logit(q).requires_grad_(True)
+    loss = losses.anchor_loss(logit, q0, unlabeled)
+    assert math.isclose(float(loss), sum(bce) / 3, rel_tol=1e-6)
+    loss.backward()
+    # d/dz BCE(t, sigmoid(z)) = (q - t) / N_u: zero where Q equals the anchor's and at the labeled pixel
+    expected = torch.tensor([[[0.6 - 0.8, 0.0], [0.0, 0.0]]]) / 3
+    assert torch.allclose(logit.grad, expected, atol=1e-6)

@@ -19,6 +19,7 @@ import pytest
 import torch
 
 from sslbench.dataset import load_split, make_split, make_synthetic_dataset
+from sslbench.errors import UserError
 from sslbench.model.convsac import ConvSAC
 from sslbench.ssl import PseudoLabeler, confidence
 from sslbench.ssl.packed import PackedPseudoLabeler
@@ -330,6 +331,15 @@ def test_a_failing_run_does_not_stop_the_pack(data, tmp_path):
     cfgs = [config(data, 0, {"variant": "on"}), config(data, 1, {"variant": "on"}, eval_split="nosuchsplit")]
     results, _ = train_pack(cfgs, [tmp_path / "a", tmp_path / "b"])
     assert results[0]["status"] == "ok" and isinstance(results[1], Exception) and "nosuchsplit" in str(results[1])
+
+
+def test_a_run_with_the_warm_start_anchor_is_not_packed(data, tmp_path):
+    cfgs = [config(data, 0, {"variant": "on"}),
+            config(data, 1, {"variant": "on"}, init=str(tmp_path / "warm.pt"), optim={"anchor_weight": 1.0})]
+    results, _ = train_pack(cfgs, [tmp_path / "a", tmp_path / "b"])
+    assert results[0]["status"] == "ok"
+    assert isinstance(results[1], UserError) and "anchor_weight" in str(results[1]) and "--engine local" in str(results[1])
+    assert not (tmp_path / "b").exists()
 
 
 def test_split_cache_gives_load_splits_prefixes(data):

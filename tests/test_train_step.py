@@ -214,3 +214,57 @@ def test_auto_alpha_ignores_samples_whose_labeled_pixel_left_the_view(monkeypatc
     train_step(learner, batch(), torch.Generator().manual_seed(0))
     assert torch.equal(seen["weight"], torch.tensor([0.0, 1.0, 1.0, 1.0]))
     assert learner.log_alpha.grad is not None and bool(torch.isfinite(learner.log_alpha.grad))
+
+
+def _anchored(weight, seed=0):
+    cfg = TrainConfig(data="unused", network=NET, init="warm.pt", optim={"anchor_weight": weight, "lr": 3e-3, "actor_lr": 0.0},
+                      augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0, "labeled_view": "none"})
+    torch.manual_seed(seed)
+    return Learner.create(cfg, ConvSAC(cfg.network), (16, 16), num_samples=8)
+
+
+def _q_map(net, states):
+    with torch.no_grad():
+        return net(states)[0]
+
+
+def test_anchor_keeps_the_q_map_near_the_init_away_from_the_labels(monkeypatch):
+    b = batch()
+    free, anchored = _anchored(0.0), _anchored(30.0)
+    assert free.anchor is None and anchored.anchor is not None
+    q_init = _q_map(anchored.net, b.states)
+    drift = {}
+    for name, learner in (("free", free), ("anchored", anchored)):
+        gen = torch.Generator().manual_seed(0)
+        with no_host_sync(monkeypatch):
+            for _ in range(30):
+                stats = train_step(learner, b, gen)
+        assert not bool(stats["nonfinite"])
+        assert ("anchor_loss" in stats) == (name == "anchored")  # reported only with the anchor
+        assert name == "free" or float(stats["anchor_loss"]) >= 0.0
+        away = ~one_hot_pixels(b.pixels, (16, 16))
+        drift[name] = float((_q_map(learner.net, b.states) - q_init).abs()[away].mean())
+    # the anchor network itself stays the init's, frozen
+    assert torch.equal(_q_map(anchored.anchor, b.states), q_init)
+    assert drift["anchored"] < 0.5 * drift["free"], drift
+
+
+def test_anchor_is_part_of_the_learner_state():
+    learner = _anchored(1.0)
+    train_step(learner, batch(), torch.Generator().manual_seed(0))
+    sd = learner.state_dict()
+    other = _anchored(1.0, seed=5)
+    other.load_state_dict(sd)
+    assert all(torch.equal(a, b) for a, b in zip(other.anchor.state_dict().values(), sd["anchor"].values()))
+    with pytest.raises(ValueError, match="no anchor network"):
+        other.load_state_dict(make("on")[1].state_dict())
+    assert "anchor" not in make("on")[1].state_dict()
+
+
+def test_anchor_weight_needs_init_and_is_left_out_of_the_dump_when_off():
+    with pytest.raises(ValueError, match="anchor_weight needs init"):
+        TrainConfig(data="unused", optim={"anchor_weight": 1.0})
+    assert "anchor_weight" not in TrainConfig(data="unused").model_dump()["optim"]
+    on = TrainConfig(data="unused", init="warm.pt", optim={"anchor_weight": 2.0})
+    assert on.model_dump()["optim"]["anchor_weight"] == 2.0
+    assert TrainConfig.model_validate(on.model_dump()) == on

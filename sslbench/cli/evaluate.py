@@ -116,13 +116,12 @@ def _print(out: dict) -> None:
 
 def _reasons_table(results: list[tuple[str, dict]]):
     """Failed attempts by reason (sslbench.sim.suction.PICK_REASONS), one column per policy."""
+    from collections import Counter
+
     from rich.table import Table
 
-    totals: dict[str, int] = {}
-    for _, r in results:
-        for k, v in r["reasons"].items():
-            if k != "sealed":
-                totals[k] = totals.get(k, 0) + v
+    totals = sum((Counter(r["reasons"]) for _, r in results), Counter())
+    totals.pop("sealed", None)
     t = Table(title="failed attempts by reason")
     t.add_column("reason")
     for label, _ in results:

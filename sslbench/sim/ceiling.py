@@ -43,10 +43,12 @@ class OraclePolicy:
 
 
 class GroundTruthHalf(OnlinePolicy):
-    """The model's greedy rule (:func:`sslbench.sim.evaluate.greedy_policy`: argmax Q over the inner bin minus
-    the failure taboo) with one of its heads replaced by the ground truth. ``part="action"``: the model's pixel with the ground
-    truth's action there. ``part="pixels"``: the argmax of the model's Q over the ground-truth-graspable
-    pixels among those it may choose (all of them when none is), with the actor's action."""
+    """The model's greedy rule with one of its heads replaced by the ground truth.
+
+    The rule is :func:`sslbench.sim.evaluate.greedy_policy`'s: argmax Q over the inner bin minus the failure
+    taboo. ``part="action"``: the model's pixel with the ground truth's action there. ``part="pixels"``: the
+    argmax of the model's Q over the ground-truth-graspable pixels among those it may choose (all of them when
+    none is), with the actor's action."""
 
     needs_ground_truth = True
 

@@ -38,7 +38,7 @@ class Observation:
     normals: np.ndarray  # float32 (H,W,3)
     pixel_size: float
     # the scene's dense ground truth (sslbench.sim.groundtruth), only where the episode loop was asked for it
-    # (``play_episode(with_gt=True)``): what the ceiling policies of sslbench.sim.evaluate read; a policy that
+    # (``play_episode(with_gt=True)``): what the ceiling policies of sslbench.sim.ceiling read; a policy that
     # stands for a robot's never does
     gt_q: np.ndarray | None = None  # float32 (H,W) in {0, 1}
     gt_action: np.ndarray | None = None  # float32 (H,W,3)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, model_serializer, model_validator
 
 from sslbench.config import StrictModel
 from sslbench.sim.evaluate import SimEvalConfig
@@ -41,6 +41,16 @@ class OptimConfig(StrictModel):
     target_entropy: float | None = Field(None, description="for alpha='auto'; default -3 (action dims)")
     alpha_init: float = Field(0.01, gt=0, description="initial alpha for alpha='auto'")
     alpha_lr: float = Field(1e-4, gt=0, description="learning rate of log alpha for alpha='auto'")
+    anchor_weight: float = Field(0.0, ge=0, description="weight of the warm-start anchor loss: the critic's Q map "
+                                 "is kept near the --init network's on the unlabeled pixels (losses.anchor_loss; "
+                                 "needs init; 0: off, the paper's losses; docs/learning.md)")
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        data = handler(self)
+        if self.anchor_weight == 0.0:  # left out when off: configs and run ids made before it are unchanged
+            data.pop("anchor_weight", None)
+        return data
 
 
 class AugmentConfig(StrictModel):
@@ -111,4 +121,6 @@ class TrainConfig(StrictModel):
     def _check(self) -> "TrainConfig":
         if len(self.network.euler_low) != 3 or len(self.network.euler_high) != 3:
             raise ValueError("network.euler_low and network.euler_high need 3 values each")
+        if self.optim.anchor_weight > 0 and self.init is None:
+            raise ValueError("optim.anchor_weight needs init (the network the critic is anchored to)")
         return self

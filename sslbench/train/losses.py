@@ -12,6 +12,9 @@ Unlabeled (Eq. 2), pixel-wise with no reduction before the weighting, per image 
 N_u = H*W - 1 (the unlabeled pixels of an image), averaged over the batch:
     L^u_critic = 1/N_u sum_p lam_p * BCE(Q_hat_p, Q(s_hat, pi(s_hat))_p)
     L^u_actor  = 1/N_u sum_p lam_p * (alpha * log pi(A|s_hat)_p - Q(s_hat, A)_p)
+Warm-start anchor (optional, not in the paper; ``optim.anchor_weight``), on the labeled view's unlabeled
+pixels, per image divided by N_u, averaged over the batch, with Q_0 the frozen --init network:
+    L^a_critic = 1/N_u sum_p BCE(Q_0(s, pi_0(s))_p, Q(s, pi_0(s))_p)
 Entropy temperature (SAC, optional): L_alpha = -log_alpha * (log pi + target_entropy), detached log pi.
 
 ``weight`` (B,) arguments let a sample drop out of the labeled losses and of the temperature loss (a
@@ -81,6 +84,13 @@ def unlabeled_critic_loss(lam: Tensor, pseudo: Tensor, logit_strong: Tensor) -> 
 def unlabeled_actor_loss(lam: Tensor, logp_strong: Tensor, q_strong: Tensor, alpha: Tensor | float) -> Tensor:
     """1/N_u sum lam * (alpha * log pi(A|s_hat) - Q(s_hat, A)): all maps (B, H, W)."""
     return _per_image_unlabeled_mean(lam * (alpha * logp_strong - q_strong))
+
+
+def anchor_loss(logit: Tensor, q_anchor: Tensor, unlabeled: Tensor) -> Tensor:
+    """1/N_u sum over ``unlabeled`` pixels of BCE(Q_0, Q): ``logit`` the critic's logits (B, H, W), ``q_anchor``
+    the frozen anchor network's Q (soft targets in [0, 1]) at the same pixels and actions, ``unlabeled`` (B, H, W)
+    bool (the labeled pixel excluded)."""
+    return _per_image_unlabeled_mean(unlabeled * bce_with_logits(logit, q_anchor))
 
 
 def alpha_loss(log_alpha: Tensor, logp: Tensor, target_entropy: float, weight: Tensor | None = None) -> Tensor:

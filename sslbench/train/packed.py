@@ -280,6 +280,8 @@ class PackedLearner:
         first = learners[0]
         if len({pack_key(lrn.cfg) for lrn in learners}) > 1:
             raise ValueError("packed learner: these runs cannot share a pack (see pack_key)")
+        if any(lrn.anchor is not None for lrn in learners):
+            raise ValueError("packed learner: no warm-start anchor (optim.anchor_weight) in packed training")
         self.learners = learners
         self.cfg = first.cfg
         self.cfgs = [lrn.cfg for lrn in learners]
@@ -592,6 +594,10 @@ def train_pack(cfgs: list[TrainConfig], out_dirs: list, progress: bool = False, 
     opened, index_of = [], {}
     for i, (cfg, out) in enumerate(zip(cfgs, out_dirs)):
         t0 = time.perf_counter()
+        if cfg.optim.anchor_weight > 0:
+            results[i] = UserError("optim.anchor_weight: packed training has no warm-start anchor; "
+                                   "train it with --engine local")
+            continue
         try:
             run = open_run(cfg, out, load_split=loader)
         except KeyboardInterrupt:

@@ -7,7 +7,7 @@ Read top to bottom:
    weak -> original frame, thresholded by the PseudoLabeler (curriculum update + mask), matched
    original -> strong view, weighted (validity, top-k, soft) to lambda; the unlabeled losses on the
    strong view s_hat = Omega(s) (Eq. 2);
-3. joint losses L = L^l + w_u * L^u; the critic loss updates the encoder and critic head, the actor
+3. joint losses L = L^l + w_u * L^u (+ w_a * L^a, the optional warm-start anchor); the critic loss updates the encoder and critic head, the actor
    loss the actor head (its Q term does not move the critic); optional alpha tuning; EMA update.
 
 Choices (where the paper leaves room):
@@ -23,6 +23,10 @@ Choices (where the paper leaves room):
   support, and only pixels with support >= ``FULL_SUPPORT`` (under 0.1% of the bilinear weight on the
   padding outside the weak view) are candidates, so Q does not fade towards the zero padding at the edge of the weak view's coverage.
 - A labeled pixel that leaves the weak view drops out of the labeled losses (weight 0 for that sample).
+- The warm-start anchor (``optim.anchor_weight``, off by default; not in the paper) keeps the critic's Q map near
+  the frozen --init network's where no attempt labels it: on the labeled view, at the anchor's own action, every
+  pixel but the labeled one (``anchor_critic_loss``). A sparse fine-tune otherwise lets the dense map of the warm
+  start drift away from the labels (docs/learning.md, section 4).
 - With ``alpha = "auto"`` the temperature is tuned on the labeled pixels' log pi, with the labeled losses'
   sample weights (a sample whose labeled pixel left the weak view does not count).
 
@@ -70,6 +74,7 @@ class Learner:
     alpha_opt: torch.optim.Optimizer | None
     labeler: Any | None = None  # sslbench.ssl.PseudoLabeler for SSL variants
     target_entropy: float = field(default=-3.0)
+    anchor: ConvSAC | None = None  # the frozen --init network, where optim.anchor_weight > 0
 
     @classmethod
     def create(cls, cfg: TrainConfig, net: ConvSAC, image_shape: tuple[int, int], num_samples: int) -> "Learner":
@@ -91,7 +96,8 @@ class Learner:
                                     flexmatch_warmup=cfg.ssl.flexmatch_warmup,
                                     soft_normalization=cfg.ssl.soft_normalization)
         target = o.target_entropy if o.target_entropy is not None else -3.0
-        return cls(cfg, net, ema, critic_opt, actor_opt, log_alpha, alpha_opt, labeler, target)
+        anchor = copy.deepcopy(net).requires_grad_(False).eval() if o.anchor_weight > 0 else None
+        return cls(cfg, net, ema, critic_opt, actor_opt, log_alpha, alpha_opt, labeler, target, anchor)
 
     def state_dict(self) -> dict:
         out = {
@@ -105,6 +111,8 @@ class Learner:
             out["alpha_opt"] = self.alpha_opt.state_dict()
         if self.labeler is not None:
             out["labeler"] = self.labeler.state_dict()
+        if self.anchor is not None:
+            out["anchor"] = self.anchor.state_dict()
         return out
 
     def load_state_dict(self, sd: dict) -> None:
@@ -118,6 +126,10 @@ class Learner:
             self.alpha_opt.load_state_dict(sd["alpha_opt"])
         if self.labeler is not None:
             self.labeler.load_state_dict(sd["labeler"])
+        if self.anchor is not None:
+            if "anchor" not in sd:
+                raise ValueError("the checkpoint has no anchor network (it was made with optim.anchor_weight 0)")
+            self.anchor.load_state_dict(sd["anchor"])
 
 
 def one_hot_pixels(pixels: Tensor, shape: tuple[int, int], inside: Tensor | None = None) -> Tensor:
@@ -174,6 +186,16 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
     return critic, actor, logp_s
 
 
+def anchor_critic_loss(net: ConvSAC, anchor: ConvSAC, states: Tensor, emb: Tensor, labeled: Tensor) -> Tensor:
+    """The warm-start anchor L^a on ``states`` (the labeled view, ``emb`` its embedding): the critic's Q map at the
+    anchor's own deterministic action against the anchor's Q map, on the pixels that are not ``labeled`` (B, H, W)."""
+    with torch.no_grad():
+        emb_0 = anchor.encode(states)
+        a_0 = anchor.deterministic(emb_0)
+        q_0 = anchor.critic(emb_0, a_0)
+    return losses.anchor_loss(net.critic_logits(emb, a_0), q_0, ~labeled)
+
+
 def labeled_inputs(batch: Batch, weak, labeled_view: str) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """What Eq. 1 sees: (states, pixels clamped into the frame, actions, per-sample weight) of the weak view
     (weight 0 where the labeled pixel left it) or, with ``labeled_view = "none"``, of the original state."""
@@ -215,7 +237,8 @@ def original_to_strong(mask_o: Tensor, q_o: Tensor, strong) -> tuple[Tensor, Ten
 
 def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str, Tensor]:
     """One joint update; returns detached scalar tensors (no host sync). ``threshold_above_lb`` (the
-    fraction of candidate pixels whose adaptive threshold exceeds tau_lb) only where a lower bound applies."""
+    fraction of candidate pixels whose adaptive threshold exceeds tau_lb) only where a lower bound applies,
+    ``anchor_loss`` (L^a, before its weight) only with the warm-start anchor."""
     from sslbench import augment
     from sslbench.ssl import confidence, pseudo_labels
 
@@ -232,6 +255,11 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     emb = net.encode(lab_states)
     critic_l, actor_l, logp_l = labeled_losses(net, emb, lab_pixels, lab_actions, batch.rewards,
                                                lab_weight, alpha, gen)
+
+    critic_a = zero
+    if learner.anchor is not None:
+        labeled = one_hot_pixels(lab_pixels, shape, lab_weight > 0)
+        critic_a = anchor_critic_loss(net, learner.anchor, lab_states, emb, labeled)
 
     critic_u = actor_u = fraction = zero
     above_lb = None
@@ -262,7 +290,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
 
     # 3. joint losses and the updates
     w_u = cfg.ssl.unlabeled_weight
-    critic_loss = critic_l + w_u * critic_u
+    critic_loss = critic_l + w_u * critic_u + cfg.optim.anchor_weight * critic_a
     actor_loss = actor_l + w_u * actor_u
     learner.critic_opt.zero_grad(set_to_none=True)
     learner.actor_opt.zero_grad(set_to_none=True)
@@ -279,6 +307,8 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
 
     finite = torch.isfinite(critic_loss) & torch.isfinite(actor_loss)
     out = {} if above_lb is None else {"threshold_above_lb": above_lb.detach().to(critic_l.dtype)}
+    if learner.anchor is not None:
+        out["anchor_loss"] = critic_a.detach()
     return {**out,
         "critic_loss": critic_l.detach(), "actor_loss": actor_l.detach(),
         "critic_loss_u": critic_u.detach(), "actor_loss_u": actor_u.detach(),
