@@ -343,3 +343,26 @@ def test_simcell_plays_the_bins_of_play_episode(robot):
     assert got == ref.outcomes
     if robot == "panda":  # the arm took part: some grasps failed on reachability
         assert any(o["reason"] in panda.REACH_REASONS for o in got)
+
+
+def test_the_warm_start_anchor_survives_resume(warm_start, tmp_path):
+    """With optim.anchor_weight the anchor is the warm start, kept in the checkpoint: a run stopped after its
+    first bin and resumed (the network then starts from the checkpoint, not the warm start) ends like one
+    played through."""
+    from sslbench.model.checkpoint import build_model, read_checkpoint
+    from sslbench.online import Agent
+
+    anchored = {"optim": {"lr": 1e-3, "actor_lr": 0.0, "anchor_weight": 10.0}}
+    through, stopped = tmp_path / "through", tmp_path / "stopped"
+    with new_agent(warm_start, through, **anchored) as agent:
+        play(agent, 2)
+    with new_agent(warm_start, stopped, **anchored) as agent:
+        play(agent, 1)
+    with Agent.resume(stopped) as resumed:
+        assert resumed.bins_done == 1
+        play(resumed, 2)
+    assert rows(stopped) == rows(through)
+    assert same_weights(weights(stopped), weights(through))
+    anchor = torch.load(stopped / "checkpoint.pt", weights_only=True)["anchor"]
+    assert same_weights(anchor, build_model(read_checkpoint(warm_start), "ema").state_dict())
+    assert not same_weights(weights(stopped), anchor)  # the network learned; its anchor did not move
