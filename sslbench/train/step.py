@@ -7,8 +7,9 @@ Read top to bottom:
    weak -> original frame, thresholded by the PseudoLabeler (curriculum update + mask), matched
    original -> strong view, weighted (validity, top-k, soft) to lambda; the unlabeled losses on the
    strong view s_hat = Omega(s) (Eq. 2);
-3. joint losses L = L^l + w_u * L^u (+ w_a * L^a, the optional warm-start anchor); the critic loss updates the encoder and critic head, the actor
-   loss the actor head (its Q term does not move the critic); optional alpha tuning; EMA update.
+3. joint losses L = L^l + w_u * L^u (+ w_a * L^a, the optional warm-start anchor); the critic loss
+   updates the encoder and critic head, the actor loss the actor head (its Q term does not move the
+   critic); optional alpha tuning; EMA update.
 
 Choices (where the paper leaves room):
 - The encoder is shared; it is trained by the critic losses. The actor head sees the embedding detached, and
