@@ -340,6 +340,9 @@ def test_a_run_with_the_warm_start_anchor_is_not_packed(data, tmp_path):
     assert results[0]["status"] == "ok"
     assert isinstance(results[1], UserError) and "anchor_weight" in str(results[1]) and "--engine local" in str(results[1])
     assert not (tmp_path / "b").exists()
+    anchored = Learner.create(cfgs[1], ConvSAC(cfgs[1].network), (16, 16), 12)
+    with pytest.raises(ValueError, match="anchor"):
+        PackedLearner([anchored])
 
 
 def test_split_cache_gives_load_splits_prefixes(data):

@@ -216,9 +216,10 @@ def test_auto_alpha_ignores_samples_whose_labeled_pixel_left_the_view(monkeypatc
     assert learner.log_alpha.grad is not None and bool(torch.isfinite(learner.log_alpha.grad))
 
 
-def _anchored(weight, seed=0):
-    cfg = TrainConfig(data="unused", network=NET, init="warm.pt", optim={"anchor_weight": weight, "lr": 3e-3, "actor_lr": 0.0},
-                      augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0, "labeled_view": "none"})
+def _anchored(weight, seed=0, labeled_view="none", actor_lr=0.0):
+    cfg = TrainConfig(data="unused", network=NET, init="warm.pt",
+                      optim={"anchor_weight": weight, "lr": 3e-3, "actor_lr": actor_lr},
+                      augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0, "labeled_view": labeled_view})
     torch.manual_seed(seed)
     return Learner.create(cfg, ConvSAC(cfg.network), (16, 16), num_samples=8)
 
@@ -228,9 +229,10 @@ def _q_map(net, states):
         return net(states)[0]
 
 
-def test_anchor_keeps_the_q_map_near_the_init_away_from_the_labels(monkeypatch):
+@pytest.mark.parametrize("labeled_view", ["none", "weak"])
+def test_anchor_keeps_the_q_map_near_the_init_away_from_the_labels(monkeypatch, labeled_view):
     b = batch()
-    free, anchored = _anchored(0.0), _anchored(30.0)
+    free, anchored = _anchored(0.0, labeled_view=labeled_view), _anchored(30.0, labeled_view=labeled_view)
     assert free.anchor is None and anchored.anchor is not None
     q_init = _q_map(anchored.net, b.states)
     drift = {}
@@ -268,3 +270,19 @@ def test_anchor_weight_needs_init_and_is_left_out_of_the_dump_when_off():
     on = TrainConfig(data="unused", init="warm.pt", optim={"anchor_weight": 2.0})
     assert on.model_dump()["optim"]["anchor_weight"] == 2.0
     assert TrainConfig.model_validate(on.model_dump()) == on
+
+
+def test_anchor_loss_moves_the_critic_only():
+    """Alone (no labeled sample counts), the anchor term updates the encoder and the critic head, not the actor."""
+    from sslbench.train.step import anchor_critic_loss
+
+    learner = _anchored(1.0, actor_lr=1e-3)
+    net, b = learner.net, batch()
+    with torch.no_grad():  # move the network off its anchor so that the term has a gradient
+        for p in net.critic_parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    net.zero_grad(set_to_none=True)
+    anchor_critic_loss(net, learner.anchor, b.states, net.encode(b.states), one_hot_pixels(b.pixels, (16, 16))).backward()
+    assert all(p.grad is None for p in net.actor_parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.critic_parameters())
+    assert all(p.grad is None for p in learner.anchor.parameters())
