@@ -338,7 +338,8 @@ def test_a_run_with_the_warm_start_anchor_is_not_packed(data, tmp_path):
             config(data, 1, {"variant": "on"}, init=str(tmp_path / "warm.pt"), optim={"anchor_weight": 1.0})]
     results, _ = train_pack(cfgs, [tmp_path / "a", tmp_path / "b"])
     assert results[0]["status"] == "ok"
-    assert isinstance(results[1], UserError) and "anchor_weight" in str(results[1]) and "--engine local" in str(results[1])
+    assert isinstance(results[1], UserError)
+    assert "anchor_weight" in str(results[1]) and "--engine local" in str(results[1])
     assert not (tmp_path / "b").exists()
     anchored = Learner.create(cfgs[1], ConvSAC(cfgs[1].network), (16, 16), 12)
     with pytest.raises(ValueError, match="anchor"):

@@ -282,7 +282,8 @@ def test_anchor_loss_moves_the_critic_only():
         for p in net.critic_parameters():
             p.add_(0.05 * torch.randn_like(p))
     net.zero_grad(set_to_none=True)
-    anchor_critic_loss(net, learner.anchor, b.states, net.encode(b.states), one_hot_pixels(b.pixels, (16, 16))).backward()
+    labeled = one_hot_pixels(b.pixels, (16, 16))
+    anchor_critic_loss(net, learner.anchor, b.states, net.encode(b.states), labeled).backward()
     assert all(p.grad is None for p in net.actor_parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.critic_parameters())
     assert all(p.grad is None for p in learner.anchor.parameters())
