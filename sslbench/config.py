@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import difflib
 from pathlib import Path
-from typing import Any, TypeVar, get_args
+from typing import Any, ClassVar, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, model_serializer
 
 from sslbench.errors import UserError
 
@@ -18,9 +18,23 @@ M = TypeVar("M", bound=BaseModel)
 
 
 class StrictModel(BaseModel):
-    """Base for every config: unknown keys are errors, values are validated on assignment."""
+    """Base for every config: unknown keys are errors, values are validated on assignment.
+
+    ``dump_omits`` names fields that a dump leaves out while they hold the value given: a field added
+    later keeps the dumps (and the run ids and fingerprints hashed from them) of configs made before it.
+    """
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    dump_omits: ClassVar[dict[str, Any]] = {}
+
+    @model_serializer(mode="wrap")
+    def _dump_without_omitted(self, handler):
+        data = handler(self)
+        if isinstance(data, dict):
+            for name, value in self.dump_omits.items():
+                if name in data and getattr(self, name) == value:
+                    del data[name]
+        return data
 
 
 def _model_in(ann: Any) -> type[BaseModel] | None:

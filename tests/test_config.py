@@ -47,3 +47,28 @@ def test_grid_block_axes_hint():
 
     with pytest.raises(UserError, match=r"unknown key 'blocks\.0\.axes\.varaint'; did you mean 'blocks\.0\.axes\.variant'\?"):
         validate(Grid, {"blocks": [{"name": "on", "axes": {"varaint": ["on"]}}]}, where="recipe r grid")
+
+
+class Later(StrictModel):
+    """A config with a field added later: its dump leaves it out at the old behaviour's value."""
+
+    dump_omits = {"extra": None, "mode": "old"}
+    seed: int = 0
+    extra: int | None = None
+    mode: str = "old"
+    leaf: Leaf = Field(default_factory=Leaf)
+
+
+def test_dump_omits_leaves_fields_out_only_at_their_given_value_nested_too():
+    assert Later().model_dump() == {"seed": 0, "leaf": {"variant": "on", "seed": 0}}
+    assert Later().model_dump_json() == '{"seed":0,"leaf":{"variant":"on","seed":0}}'
+    assert Later(extra=0, mode="new").model_dump() == {"seed": 0, "extra": 0, "mode": "new",
+                                                       "leaf": {"variant": "on", "seed": 0}}
+
+    class Outer(StrictModel):
+        inner: Later = Field(default_factory=Later)
+
+    assert Outer(inner={"mode": "new"}).model_dump() == {"inner": {"seed": 0, "mode": "new",
+                                                                   "leaf": {"variant": "on", "seed": 0}}}
+    assert Leaf.dump_omits == {} and StrictModel.dump_omits == {}  # no class shares another's mapping
+    assert Later.model_validate(Later(extra=3).model_dump()) == Later(extra=3)

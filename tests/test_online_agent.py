@@ -366,3 +366,13 @@ def test_the_warm_start_anchor_survives_resume(warm_start, tmp_path):
     anchor = torch.load(stopped / "checkpoint.pt", weights_only=True)["anchor"]
     assert same_weights(anchor, build_model(read_checkpoint(warm_start), "ema").state_dict())
     assert not same_weights(weights(stopped), anchor)  # the network learned; its anchor did not move
+    lines = rows(through)  # each bin's line has the anchor term's mean over the bin's steps
+    assert all(line["anchor_loss"] is not None and 0.0 < line["anchor_loss"] < 10.0 for line in lines)
+    assert lines[1]["anchor_loss"] != lines[0]["anchor_loss"]
+
+
+def test_a_run_without_the_anchor_logs_no_anchor_term(warm_start, tmp_path):
+    with new_agent(warm_start, tmp_path / "run") as agent:
+        play(agent, 1)
+    (line,) = rows(tmp_path / "run")
+    assert "anchor_loss" not in line and line["critic_loss"] is not None

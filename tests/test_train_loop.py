@@ -219,3 +219,16 @@ def test_cpu_training_flushes_denormals():
     assert (tiny * 1.0).item() > 0.0  # kept while the mode is off
     resolve_device("cpu")
     assert (tiny * 1.0).item() == 0.0 and (torch.tensor([1e-30]) * 1.0).item() == pytest.approx(1e-30)
+
+
+def test_an_anchored_run_logs_its_anchor_term_per_epoch(data, tmp_path):
+    """With optim.anchor_weight each metrics line has anchor_loss (L^a before its weight, the epoch's mean);
+    a run without it has no such key."""
+    warm = tmp_path / "warm"
+    train(cfg(data, epochs=1), warm, progress=False)
+    assert all("anchor_loss" not in line for line in metrics(warm))
+    run = tmp_path / "anchored"
+    train(cfg(data, init=str(warm / "checkpoint.pt"), optim={"anchor_weight": 5.0, "lr": 3e-3}), run, progress=False)
+    lines = metrics(run)
+    assert len(lines) == 3 and all(0.0 < line["anchor_loss"] < 10.0 for line in lines)
+    assert lines[0]["anchor_loss"] != lines[-1]["anchor_loss"]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_serializer, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from sslbench.config import StrictModel
 
@@ -178,13 +178,8 @@ class DatasetMeta(StrictModel):
             raise ValueError("schema_version must be >= 1")
         return self
 
-    @model_serializer(mode="wrap")
-    def _without_unset_projection(self, handler):
-        # datasets made before ``projection`` existed (and simulated ones) keep their bytes and fingerprint
-        data = handler(self)
-        if self.projection is None and isinstance(data, dict):
-            data.pop("projection", None)
-        return data
+    # datasets made before ``projection`` existed (and simulated ones) keep their bytes and fingerprint
+    dump_omits = {"projection": None}
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -354,6 +354,7 @@ class Agent:
     def _reset_period(self) -> None:
         """Counters of the bin in progress (training steps since the previous end_bin count towards it)."""
         self._period = {"steps": 0, "sums": torch.zeros(len(LOSS_KEYS), device=self.device),
+                        "anchor": torch.zeros((), device=self.device),
                         "nonfinite": torch.zeros((), dtype=torch.bool, device=self.device)}
 
     # -- properties -----------------------------------------------------------------------------
@@ -656,8 +657,11 @@ class Agent:
         line = {**snap, "bin": index, "bin_attempts": len(attempts), "bin_successes": successes,
                 "bin_cleared": cleared, **{f"bin_{k}": v for k, v in info.items()}, "bin_explored": explored,
                 "train_steps": s["train_steps"],
-                **{k: (v if v is None or math.isfinite(v) else None) for k, v in zip(LOSS_KEYS, means)},
-                "wall_time_s": round(s["wall_time_s"], 3)}
+                **{k: (v if v is None or math.isfinite(v) else None) for k, v in zip(LOSS_KEYS, means)}}
+        if self.learner.anchor is not None:  # L^a (before its weight), only for an anchored run
+            anchor = float(self._period["anchor"]) / steps if steps else None
+            line["anchor_loss"] = anchor if anchor is None or math.isfinite(anchor) else None
+        line["wall_time_s"] = round(s["wall_time_s"], 3)
         if self.cfg.ssl.variant == "on":
             line["pseudo_label_fraction"] = None
         s["history"].append(line)
@@ -680,6 +684,8 @@ class Agent:
             with self._lock:
                 stats = train_step(self.learner, self.buffer.sample(bsz, self._sample_gen), self._step_gen)
                 self._period["sums"] += torch.stack([stats[k] for k in LOSS_KEYS])
+                if "anchor_loss" in stats:
+                    self._period["anchor"] += stats["anchor_loss"]
                 self._period["nonfinite"] |= stats["nonfinite"]
                 self._period["steps"] += 1
                 self._dirty = True
@@ -703,7 +709,7 @@ class Agent:
                 "step_gen": self._step_gen.get_state(), "state": self.state,
                 "config": self.cfg.model_dump(mode="json"),
                 "agent": {"bin": b, "period_steps": int(self._period["steps"]), "period_sums": self._period["sums"],
-                          "period_nonfinite": self._period["nonfinite"]}}
+                          "period_nonfinite": self._period["nonfinite"], "period_anchor": self._period["anchor"]}}
 
     def _load(self, ck: dict) -> None:
         from sslbench.online.metrics import TrailingMetrics
@@ -717,7 +723,9 @@ class Agent:
         self.state["history"] = list(self.state["history"])
         agent = ck.get("agent") or {}
         if agent:
+            anchor = agent.get("period_anchor")  # absent from checkpoints made before anchor_loss was logged
             self._period = {"steps": int(agent["period_steps"]), "sums": agent["period_sums"].to(self.device),
+                            "anchor": (anchor if anchor is not None else torch.zeros(())).to(self.device),
                             "nonfinite": agent["period_nonfinite"].to(self.device)}
         if agent.get("bin"):
             b = json.loads(agent["bin"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator, model_serializer, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from sslbench.config import StrictModel
 from sslbench.train.config import AugmentConfig, NetworkConfig, OptimConfig, SSLConfig, TrainConfig
@@ -63,12 +63,7 @@ class SimConfig(StrictModel):
             raise ValueError("robot panda needs camera_height <= camera_width (taller images see the arm's base)")
         return self
 
-    @model_serializer(mode="wrap")
-    def _dump(self, handler):
-        data = handler(self)
-        if self.robot == "floating":
-            data.pop("robot", None)
-        return data
+    dump_omits = {"robot": "floating"}
 
 
 class AgentConfig(StrictModel):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, model_serializer, model_validator
+from pydantic import Field, model_validator
 
 from sslbench.config import StrictModel
 from sslbench.sim.evaluate import SimEvalConfig
@@ -45,12 +45,7 @@ class OptimConfig(StrictModel):
                                  "is kept near the --init network's on the unlabeled pixels (losses.anchor_loss; "
                                  "needs init; 0: off, the paper's losses; docs/learning.md)")
 
-    @model_serializer(mode="wrap")
-    def _dump(self, handler):
-        data = handler(self)
-        if self.anchor_weight == 0.0:  # left out when off: configs and run ids made before it are unchanged
-            data.pop("anchor_weight", None)
-        return data
+    dump_omits = {"anchor_weight": 0.0}  # left out when off: configs and run ids made before it are unchanged
 
 
 class AugmentConfig(StrictModel):

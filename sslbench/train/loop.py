@@ -230,6 +230,12 @@ class Run:
         return int(self.train_split.states.shape[0])
 
     @property
+    def metric_keys(self) -> tuple[str, ...]:
+        """The per-step losses an epoch's line averages: :data:`METRIC_KEYS`, and ``anchor_loss`` (L^a before
+        its weight) for a run with the warm-start anchor."""
+        return METRIC_KEYS + (("anchor_loss",) if self.learner.anchor is not None else ())
+
+    @property
     def has_lower_bound(self) -> bool:
         """Whether the threshold-above-tau_lb figures apply (``PseudoLabeler.above_lower_bound``'s rule)."""
         return self.cfg.ssl.variant in ("flexmatch", "freematch") and self.cfg.ssl.tau_lb is not None
@@ -244,7 +250,7 @@ class Run:
 
     def end_epoch(self, epoch: int, means: list[float], above_pixels: float, above_steps: float, nonfinite: bool,
                   t0: float) -> tuple | None:
-        """After the steps of ``epoch`` (0-based; ``means`` of :data:`METRIC_KEYS` over its steps, the
+        """After the steps of ``epoch`` (0-based; ``means`` of :attr:`metric_keys` over its steps, the
         threshold-above-tau_lb means, whether a loss was non-finite, the epoch's start ``t0``): the divergence
         checks, evaluation, the metrics line, checkpoint and ``metrics.jsonl``. Returns the outcome
         ``("diverged", epoch, reason)``, or None to go on."""
@@ -259,7 +265,7 @@ class Run:
         val = evaluate(learner.ema, self.val_split, self.device) if self.val_split is not None else {}
         state["wall_time_s"] = state["wall_time_s"] + time.perf_counter() - t0
         has_lb = self.has_lower_bound
-        line = {"epoch": epoch + 1, **dict(zip(METRIC_KEYS, means)), **ev,
+        line = {"epoch": epoch + 1, **dict(zip(self.metric_keys, means)), **ev,
                 "val_mse": val.get("eval_mse"), "val_mse_attempts": val.get("eval_mse_attempts"),
                 "threshold_above_lb_steps": above_steps if has_lb else None,
                 "threshold_above_lb_pixels": above_pixels if has_lb else None,
@@ -377,13 +383,14 @@ def _epochs(run: Run, progress: bool) -> tuple:
         for epoch in range(state["epoch"], cfg.epochs):
             t0 = time.perf_counter()
             perm, gen = epoch_randomness(cfg.seed, epoch, n, device)
-            sums = torch.zeros(len(METRIC_KEYS) + 2, device=device)
+            keys = run.metric_keys
+            sums = torch.zeros(len(keys) + 2, device=device)
             nonfinite = torch.zeros((), dtype=torch.bool, device=device)
             for i in range(steps):
                 idx = perm[i * bsz:(i + 1) * bsz]
                 stats = train_step(learner, Batch(states[idx], pixels[idx], actions[idx], rewards[idx], idx), gen)
                 above = stats.get("threshold_above_lb", sums.new_zeros(()))
-                sums += torch.stack([*(stats[k] for k in METRIC_KEYS), above, (above > 0).to(above.dtype)])
+                sums += torch.stack([*(stats[k] for k in keys), above, (above > 0).to(above.dtype)])
                 nonfinite |= stats["nonfinite"]
             *means, above_pixels, above_steps = (sums / steps).tolist()  # the one sync of the epoch
             outcome = run.end_epoch(epoch, means, above_pixels, above_steps, bool(nonfinite), t0)
