@@ -1,13 +1,16 @@
 # Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (<= 60 min from
-# nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 30 bins per run,
-# 4 variants x 2 seeds = 8 runs, from the warm start that recipes/quick.yaml and recipes/table1.yaml share.
+# nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 80 bins per run
+# (~1,150 attempts: the length of the paper's Fig. 3 and of online_paper.yaml), 4 variants x 2 seeds = 8 runs, from the warm start that recipes/quick.yaml and
+# recipes/table1.yaml share.
 #   sslbench online --recipe recipes/online.yaml --runs-dir runs/online --workers 2 --report reports/online
 # Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
 # recipe's success fell in every run (the sparse actor loss moved the actor off the seal cone); here the actor
 # stays the warm start's (actor_lr 0) and the critic learns at 1e-4, the replay holds the latest 500 attempts.
 # The critic's map is anchored to the warm start's away from the labelled pixels (anchor_weight 10, not in the
 # paper): without it the sparse fine-tune let the map drift and tripled the failures on edges and the bin.
-description: "Table II (quick): online learning in simulation, 64x64, 30 bins of 10-12 objects, 2 seeds, from the shared warm start"
+# 3 training steps per attempt, not the paper's 10: on this budget attempts are what learning lacks, not steps
+# (docs/studies/online-steps-pilots.yaml: ON at 3:1 over 80 bins learns more than at 10:1 over 30 bins).
+description: "Table II (quick): online learning in simulation, 64x64, 80 bins of 10-12 objects, 3 steps per attempt, 2 seeds, from the shared warm start"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -28,9 +31,9 @@ pretrain:                       # the shared warm start (identical in quick, tab
     optim: {lr: 1.0e-3}
     augment: {dihedral: true, colour: true}   # the bin's flips and transpose, RGB channel order (docs/learning.md)
 online:                         # sslbench.online.OnlineConfig: the defaults of every run
-  bins: 30
+  bins: 80
   max_attempts_per_bin: 15      # an episode ends when the bin is clear or after 15 attempts
-  train_steps_per_attempt: 10   # the paper's 10:1 asynchronous ratio, interleaved
+  train_steps_per_attempt: 3    # interleaved; the paper's asynchronous ratio is 10:1 (see the header)
   replay_capacity: 500
   window: 15                    # SR and BCR over the latest 15 bins
   policy_net: train

@@ -26,7 +26,9 @@ def test_shipped_recipes_plan_four_variants_by_two_seeds(name, tmp_path):
             assert s.optim.lr == 1e-5 and s.optim.actor_lr is None
         else:  # the critic learns, the warm start's actor is kept (docs/learning.md)
             assert s.optim.lr == 1e-4 and s.optim.actor_lr == 0.0
-        assert s.train_steps_per_attempt == 10 and s.max_attempts_per_bin == 15
+        # the paper's 10:1; the quick recipe 3:1 over 80 bins, the paper-scale recipe's length (docs/learning.md)
+        assert s.train_steps_per_attempt == (10 if name == "online_paper.yaml" else 3) and s.bins == 80
+        assert s.max_attempts_per_bin == 15
         assert s.sim.objects == "10-12" and s.sim.scene_set == "online" and s.window == 15
         assert s.replay_capacity == 500
     assert sorted(s.seed for s in specs.values()) == [0, 0, 0, 0, 1, 1, 1, 1]
@@ -138,19 +140,27 @@ def _blocks(reference: dict) -> dict:
             "no-training-greedy": {"train_steps_per_attempt": 0,
                                    "exploration": {**reference["exploration"], "rule": "greedy"}},
             "no-training-bins120": {"train_steps_per_attempt": 0, "bins": 120}},
+        # the schedule: as it was, 80 bins at 3 steps per attempt (the recipe now), and those bins' control
+        "online-steps-pilots": {"steps10": {}, "steps3-bins80": {"bins": 80, "train_steps_per_attempt": 3},
+                                "no-training-bins80": {"bins": 80, "train_steps_per_attempt": 0}},
     }
 
 
-@pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning", "online-anchor-pilots"])
+@pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning", "online-anchor-pilots",
+                                   "online-steps-pilots"])
 def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change_only(tmp_path, study):
     """docs/studies/online-on-pilots.yaml (ON at critic lr 3e-4, 60 and 120 bins), online-no-learning.yaml (the
     control: ON's bins without training) and online-anchor-pilots.yaml (the warm-start anchor at 1 and 10) start
     from the recipe's warm start, 2 seeds per block, and change only what their block names, against the recipe as
-    it was before its anchor (all three were run then), so that their runs compare with reports/online."""
+    it was before its anchor (all three were run then); online-steps-pilots.yaml against the recipe as it was
+    before its 80 bins at 3 steps per attempt (30 bins at 10), anchor included."""
     from sslbench.online.recipe import base_config, load_online_recipe, plan_online
 
     online = load_online_recipe(ROOT / "recipes" / "online.yaml")
-    assert online.online["optim"].pop("anchor_weight") == 10.0  # the recipe before its anchor
+    assert (online.online.pop("bins"), online.online.pop("train_steps_per_attempt")) == (80, 3)
+    online.online.update(bins=30, train_steps_per_attempt=10)  # the recipe before its schedule change
+    if study != "online-steps-pilots":
+        assert online.online["optim"].pop("anchor_weight") == 10.0  # the recipe before its anchor
     other = load_online_recipe(ROOT / "docs" / "studies" / f"{study}.yaml")
     assert other.pretrain == online.pretrain and other.online == online.online
     runs, specs, _ = plan_online(other, study, tmp_path, "fp")
