@@ -29,6 +29,7 @@ heuristic and random policies on the same bins).
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -250,9 +251,6 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
     """Every setting x seed not done yet, in waves: a wave is what the finished settings allow (a training
     setting after its ``init``, a setting after the setting that collects its data); the datasets a wave
     reads are made first, then its items run ``workers`` at a time (one process each, one torch thread)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     runs = Path(runs)
     todo = [(s, seed) for s in study.settings if only is None or s.name == only for seed in s.seeds
             if not (run_dir(runs, s.name, seed) / "evaluation.json").is_file()]
@@ -278,30 +276,115 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
             for s, seed in wave:
                 run_setting(study, s, seed, runs, progress)
         else:
-            from sslbench.runner.engines import stop_until_done, worker_init
-
-            ctx = multiprocessing.get_context("spawn")
-            # one fresh process per setting (nothing a setting leaves in its process reaches the next); the
-            # workers die with this process (SIGKILL too) and leave Ctrl-C to it, which stops them rather than
-            # wait for their settings; a failing setting lets the others of its wave finish, then is raised
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init,
-                                     max_tasks_per_child=1) as pool:
-                futures = []
-                try:
-                    futures = [pool.submit(_run_in_worker, study.model_dump_json(), s.name, seed, str(runs))
-                               for s, seed in wave]
-                    errors = [f.exception() for f in futures]
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    stop_until_done(futures)
-                    raise
-                failed = [(item, e) for item, e in zip(wave, errors) if e is not None]
-                for (s, seed), e in failed[1:]:
-                    log(f"{s.name} seed {seed} failed too: {e}")
-                if failed:
-                    raise failed[0][1]
+            errors = _run_in_processes(study, wave, runs, workers)
+            failed = [(item, e) for item, e in zip(wave, errors) if e is not None]
+            for (s, seed), e in failed[1:]:
+                log(f"{s.name} seed {seed} failed too: {e}")
+            if failed:
+                raise failed[0][1]
         todo = [item for item in todo if item not in wave]
+
+
+def _run_in_processes(study: Study, wave: list[tuple[Setting, int]], runs: Path, workers: int) -> list:
+    """Run ``wave``'s items ``workers`` at a time, each in a fresh spawned process that reports back through
+    a pipe of its own; returns each item's exception (None when it succeeded), in wave order. A failing item
+    lets the others finish. On Ctrl-C (or any exception here) the processes in flight are stopped and no
+    other is started.
+
+    Deliberately not a ``ProcessPoolExecutor``: stopping its workers mid-task can leave its shared call and
+    result queues torn or locked by a dead worker, and its shutdown then waits forever (seen as a Ctrl-C that
+    never returned). Here no process shares a queue or a lock with another, so stopping one is only a signal."""
+    import multiprocessing
+    from multiprocessing.connection import wait
+
+    ctx = multiprocessing.get_context("spawn")
+    study_json = study.model_dump_json()
+    queued = list(enumerate(wave))
+    live: dict[Any, tuple[Any, Any, int]] = {}  # sentinel -> (process, its result pipe's reading end, item)
+    errors: list[BaseException | None] = [None] * len(wave)
+    try:
+        while queued or live:
+            while queued and len(live) < workers:
+                index, (s, seed) = queued.pop(0)
+                reader, writer = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_setting_process, args=(study_json, s.name, seed, str(runs), writer),
+                                   name=f"sslbench-study-{s.name}-seed{seed}")
+                with _sigint_ignored():  # inherited through exec: a Ctrl-C while it starts is the study's only
+                    proc.start()
+                writer.close()  # the child holds the only writing end: EOF once it is gone
+                live[proc.sentinel] = (proc, reader, index)
+            for sentinel in wait(list(live)):
+                proc, reader, index = live.pop(sentinel)
+                errors[index] = _outcome(proc, reader, *wave[index])
+    except BaseException:
+        stop_processes([proc for proc, _, _ in live.values()])
+        raise
+    return errors
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while a child is started (from the main thread): a spawned Python that starts with SIGINT
+    ignored keeps it so, so a Ctrl-C while its imports run reaches the study process only (no traceback)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _outcome(proc, reader, s: Setting, seed: int) -> BaseException | None:
+    """What a finished setting process reported (None: success), or why it reported nothing."""
+    try:
+        report = reader.recv() if reader.poll() else EOFError()
+    except (EOFError, OSError):
+        report = EOFError()
+    finally:
+        reader.close()
+        proc.join()
+    if isinstance(report, EOFError):  # killed, out of memory, crashed in C
+        return RuntimeError(f"study: {s.name} seed {seed}: its process ended with exit code {proc.exitcode} "
+                            "without a result")
+    return report
+
+
+def stop_processes(procs: list, grace_s: float = 5.0) -> None:
+    """SIGTERM each of ``procs`` once, SIGKILL those left after ``grace_s``: a stopped setting's run directory
+    keeps its last checkpoint, so the same command resumes it."""
+    import time
+
+    for proc in procs:
+        proc.terminate()
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
+def _setting_process(study_json: str, name: str, seed: int, runs: str, conn) -> None:
+    """One setting in its own process: Ctrl-C is left to the study process (it stops this one), SIGTERM exits
+    cleanly, and the process exits by itself once the study process is gone (see ``worker_init``)."""
+    from sslbench.runner.engines import worker_init
+
+    worker_init()
+    error: BaseException | None = None
+    try:
+        _run_in_worker(study_json, name, seed, runs)
+    except Exception as exc:  # SystemExit (SIGTERM: the study stops this process) is not reported
+        error = exc
+    try:
+        conn.send(error)
+    except Exception:  # an exception that does not pickle: its type and message
+        conn.send(RuntimeError(f"{type(error).__name__}: {error}"))
+    conn.close()
 
 
 def _run_in_worker(study_json: str, name: str, seed: int, runs: str) -> None:
