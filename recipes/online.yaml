@@ -1,6 +1,6 @@
 # Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (<= 60 min from
 # nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 80 bins per run
-# (~1,150 attempts: the length of the paper's Fig. 3 and of online_paper.yaml), 4 variants x 2 seeds = 8 runs, from the warm start that recipes/quick.yaml and
+# (~1,150 attempts: the length of the paper's Fig. 3 and of online_paper.yaml), 4 variants x 2 seeds = 8 runs and 2 control runs, from the warm start that recipes/quick.yaml and
 # recipes/table1.yaml share.
 #   sslbench online --recipe recipes/online.yaml --runs-dir runs/online --workers 2 --report reports/online
 # Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
@@ -9,8 +9,13 @@
 # The critic's map is anchored to the warm start's away from the labelled pixels (anchor_weight 10, not in the
 # paper): without it the sparse fine-tune let the map drift and tripled the failures on edges and the bin.
 # 3 training steps per attempt, not the paper's 10: on this budget attempts are what learning lacks, not steps
-# (docs/studies/online-steps-pilots.yaml: ON at 3:1 over 80 bins learns more than at 10:1 over 30 bins).
-description: "Table II (quick): online learning in simulation, 64x64, 80 bins of 10-12 objects, 3 steps per attempt, 2 seeds, from the shared warm start"
+# (docs/studies/online-steps-pilots.yaml: at the same 30 bins ON at 3:1 did at least as well as at 10:1, and 3:1
+# plays 80 bins in the time 10:1 plays 30).
+# The control block is the warm start acting on the same bins and seeds without training (0 steps): Table II's
+# "SR - WS" column and finding T2-learn compare every variant's windows with it. Every run's final policy is then
+# played greedy on 600 held-out attempts (evaluation.sim, as `sslbench evaluate RUN --sim --attempts 600`); the
+# control's figure there is the warm start's.
+description: "Table II (quick): online learning in simulation, 64x64, 80 bins of 10-12 objects, 3 steps per attempt, 2 seeds, from the shared warm start, beside the warm start acting alone"
 pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
   checkpoint: runs/warm-start-64/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
@@ -42,10 +47,15 @@ online:                         # sslbench.online.OnlineConfig: the defaults of 
   optim: {lr: 1.0e-4, actor_lr: 0.0, batch_size: 4, anchor_weight: 10.0}   # paper: 1e-5 for both heads, no anchor
   augment: {weak_shift_px: 5.0, strong_shift_px: 15.0}   # the paper's 10/30 px at 128, scaled to 64
   dataset: true                 # ingest each run's episode logs into RUN_DIR/dataset at the end
+  evaluation:
+    sim: {attempts: 600}        # the final policy, greedy on held-out online bins (seed 4242), beside the heuristic
 grid:
   axes:
     seed: [0, 1]
   blocks:
+    - name: control             # the warm start acting alone on the same bins: no training steps
+      axes: {variant: ["on"]}
+      train: {train_steps_per_attempt: 0}
     - name: "on"
       axes: {variant: ["on"]}
     - name: fixmatch

@@ -13,11 +13,22 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("name", ["online.yaml", "online_paper.yaml"])
 def test_shipped_recipes_plan_four_variants_by_two_seeds(name, tmp_path):
-    from sslbench.online.recipe import load_online_recipe, plan_online
+    from sslbench.online.recipe import load_online_recipe, plan_online, relative_cost
 
     recipe = load_online_recipe(ROOT / "recipes" / name)
-    runs, specs, total = plan_online(recipe, name, tmp_path, "fp")
-    assert total == len(runs) == 8 and len(set(r.run_id for r in runs)) == 8
+    runs, all_specs, total = plan_online(recipe, name, tmp_path, "fp")
+    controls = [r for r in runs if r.block == "control"]
+    # online.yaml also runs the control: the warm start acting alone on each seed's bins (0 training steps)
+    assert len(controls) == (2 if name == "online.yaml" else 0)
+    assert total == len(runs) == 8 + len(controls) and len(set(r.run_id for r in runs)) == len(runs)
+    specs = {r.run_id: all_specs[r.run_id] for r in runs if r.block != "control"}
+    for c in controls:
+        cfg = all_specs[c.run_id].model_dump()
+        assert cfg["train_steps_per_attempt"] == 0 and cfg["ssl"]["variant"] == "on"
+        twin = next(all_specs[r.run_id].model_dump() for r in runs
+                    if r.block == "on" and r.axes["seed"] == c.axes["seed"])  # ON's run of the same seed
+        assert {k: v for k, v in cfg.items() if k != "train_steps_per_attempt"} == \
+            {k: v for k, v in twin.items() if k != "train_steps_per_attempt"}
     cells = {(s.ssl.variant, s.ssl.tau_lb, s.ssl.soft, s.ssl.contextual, s.ssl.topk) for s in specs.values()}
     assert cells == {("on", None, False, False, None), ("fixmatch", None, False, False, None),
                      ("flexmatch", 0.9, False, False, None), ("flexmatch", 0.9, True, True, None)}
@@ -31,8 +42,14 @@ def test_shipped_recipes_plan_four_variants_by_two_seeds(name, tmp_path):
         assert s.max_attempts_per_bin == 15
         assert s.sim.objects == "10-12" and s.sim.scene_set == "online" and s.window == 15
         assert s.replay_capacity == 500
+        # online.yaml plays every final policy on 600 held-out attempts; online_paper.yaml measures nothing more
+        assert (s.evaluation.sim.attempts if s.evaluation.sim else None) == (600 if name == "online.yaml" else None)
     assert sorted(s.seed for s in specs.values()) == [0, 0, 0, 0, 1, 1, 1, 1]
-    assert [r.axes["seed"] for r in runs] == [0, 0, 0, 0, 1, 1, 1, 1]  # seed-major
+    per_seed = 4 + len(controls) // 2
+    assert [r.axes["seed"] for r in runs] == [0] * per_seed + [1] * per_seed  # seed-major
+    costs = [relative_cost(all_specs[r.run_id]) for r in runs]
+    assert all(costs[i] >= costs[i + 1] for i in range(per_seed - 1))  # the longest first within a seed
+    assert runs[0].block != "on" and runs[per_seed - 1].block == ("control" if controls else "on")
     again, _, _ = plan_online(recipe, name, tmp_path, "fp")
     assert [r.run_id for r in again] == [r.run_id for r in runs]  # ids come from the recipe alone
     other, _, _ = plan_online(recipe, name, tmp_path, "another-checkpoint")
@@ -51,15 +68,20 @@ def _recipe(tmp_path) -> dict:
     return yaml.safe_load((ROOT / "recipes" / "online.yaml").read_text())
 
 
+def _block(data: dict, name: str) -> dict:
+    return next(b for b in data["grid"]["blocks"] if b["name"] == name)
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda d: d["online"].update(bisn=3), "did you mean 'bins'"),
-    (lambda d: d["grid"]["blocks"][0].update(axs={}), "did you mean 'axes'"),
+    (lambda d: _block(d, "on").update(axs={}), "did you mean 'axes'"),
     (lambda d: d["online"]["sim"].update(resolutoin=32), "did you mean 'sim.resolution'"),
     (lambda d: d["grid"]["axes"].update(train_size=[10]), "train_size does not apply"),
     (lambda d: d["online"].update(init="x.pt"), "online.init is set from pretrain.checkpoint"),
     (lambda d: d["online"].update(exploration={"rule": "boltzmann"}), "exploration.rule"),
-    (lambda d: d["grid"]["blocks"][0].update(train={"optim": {"lrr": 1}}), "grid block 'on'.*lrr"),
-    (lambda d: d["grid"]["blocks"][0].update(train={"init": "x.pt"}), "init is set from pretrain.checkpoint"),
+    (lambda d: _block(d, "on").update(train={"optim": {"lrr": 1}}), "grid block 'on'.*lrr"),
+    (lambda d: _block(d, "on").update(train={"init": "x.pt"}), "init is set from pretrain.checkpoint"),
+    (lambda d: d["online"]["evaluation"]["sim"].update(atempts=5), "did you mean 'evaluation.sim.attempts'"),
 ])
 def test_recipe_errors_are_one_line(tmp_path, edit, message):
     from sslbench.errors import UserError
@@ -85,6 +107,7 @@ def test_online_command_end_to_end_resumes_and_reports(tmp_path, monkeypatch):
     data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
     data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
     data["online"]["sim"].update(objects="4-5", resolution=16)
+    del data["online"]["evaluation"]  # measured by test_control_runs_and_the_final_evaluation_reach_table_ii
     recipe = _write(tmp_path, data)
     runner = CliRunner()
     args = ["online", "--recipe", str(recipe), "--runs-dir", "runs/online", "--workers", "1",
@@ -112,11 +135,11 @@ def test_a_block_with_its_own_online_settings(tmp_path):
     from sslbench.online.recipe import load_online_recipe, plan_online
 
     data = _recipe(tmp_path)
-    block = dict(data["grid"]["blocks"][0], name="on-lr", train={"optim": {"lr": 3.0e-4}})
+    block = dict(_block(data, "on"), name="on-lr", train={"optim": {"lr": 3.0e-4}})
     data["grid"]["blocks"].append(block)
     recipe = load_online_recipe(_write(tmp_path, data))
     runs, specs, total = plan_online(recipe, "r.yaml", tmp_path, "fp")
-    assert total == len(runs) == 10
+    assert total == len(runs) == 12
     lr = {r.name: specs[r.run_id].optim.lr for r in runs}
     ours = [n for n in lr if n.startswith("online-on-lr-")]
     assert len(ours) == 2 and all(lr[n] == 3.0e-4 for n in ours)
@@ -159,6 +182,7 @@ def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change
     online = load_online_recipe(ROOT / "recipes" / "online.yaml")
     assert (online.online.pop("bins"), online.online.pop("train_steps_per_attempt")) == (80, 3)
     online.online.update(bins=30, train_steps_per_attempt=10)  # the recipe before its schedule change
+    assert online.online.pop("evaluation") == {"sim": {"attempts": 600}}  # added after every study was run
     if study != "online-steps-pilots":
         assert online.online["optim"].pop("anchor_weight") == 10.0  # the recipe before its anchor
     other = load_online_recipe(ROOT / "docs" / "studies" / f"{study}.yaml")
@@ -173,3 +197,58 @@ def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change
         expected = {**reference, **blocks[r.block]}
         assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
             {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
+
+
+def test_control_runs_and_the_final_evaluation_reach_table_ii(tmp_path, monkeypatch):
+    """The recipe's control block (the warm start acting alone) and evaluation.sim through `sslbench online`:
+    each run's result holds its final policy's greedy held-out success, the control's equals `sslbench
+    evaluate` of the warm start on the same bins, and the report shows the control row, the SR - WS column,
+    the greedy column and finding T2-learn."""
+    from typer.testing import CliRunner
+
+    from sslbench.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    data = _recipe(tmp_path)
+    data["pretrain"]["collect"].update(attempts=4, workers=1, resolution=16)
+    data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
+    data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
+    data["online"]["sim"].update(objects="4-5", resolution=16)
+    data["online"]["evaluation"]["sim"].update(attempts=3, objects="4-5")
+    recipe = _write(tmp_path, data)
+    runner = CliRunner()
+    res = runner.invoke(app, ["online", "--recipe", str(recipe), "--runs-dir", "runs/online", "--workers", "1",
+                              "--only", "variant=on", "--report", "report"])
+    assert res.exit_code == 0, res.output
+    results = {p.name: json.loads((p / "result.json").read_text()) for p in (tmp_path / "runs/online").iterdir()
+               if not p.name.startswith(".")}
+    assert len(results) == 4 and sum(n.startswith("online-control-") for n in results) == 2
+    for name, r in results.items():
+        assert r["sim_attempts"] == 3 and 0.0 <= r["sim_success_rate"] <= 1.0, name
+        assert r["train_steps"] == (0 if name.startswith("online-control-") else 4), name
+    warm = runner.invoke(app, ["evaluate", data["pretrain"]["checkpoint"], "--sim", "--attempts", "3", "--objects",
+                               "4-5", "--json"])
+    assert warm.exit_code == 0, warm.output
+    warm_rate = json.loads(warm.output.strip().splitlines()[-1])["success_rate"]
+    for name, r in results.items():
+        if name.startswith("online-control-"):
+            assert r["sim_success_rate"] == warm_rate and r["sim"]["reasons"] == \
+                json.loads(warm.output.strip().splitlines()[-1])["reasons"]
+    table = (tmp_path / "report" / "table2.md").read_text()
+    assert "Warm start (no training)" in table and "SR − WS (pp)" in table and "Greedy held-out (%)" in table
+    findings = (tmp_path / "report" / "report.md").read_text()
+    assert "T2-learn" in findings and "T2-final" in findings
+    comps = (tmp_path / "report" / "table2_comparisons.csv").read_text()
+    assert "vs control" in comps and "sim_success_rate" in comps
+
+
+def test_evaluation_is_left_out_of_the_dump_while_it_measures_nothing():
+    """A run made before ``evaluation`` existed keeps its config and run id; a run that sets it differs."""
+    from sslbench.online.config import OnlineConfig
+
+    plain = OnlineConfig(init="w.pt")
+    assert "evaluation" not in plain.model_dump() and "evaluation" not in plain.model_dump_json()
+    measured = OnlineConfig(init="w.pt", evaluation={"sim": {"attempts": 50}})
+    assert measured.model_dump()["evaluation"]["sim"]["attempts"] == 50
+    assert OnlineConfig.model_validate(measured.model_dump()) == measured  # the dump reads back
+    assert OnlineConfig.model_validate(plain.model_dump()) == plain

@@ -13,6 +13,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 
 from sslbench.config import StrictModel
+from sslbench.sim.evaluate import SimEvalConfig
 from sslbench.train.config import AugmentConfig, NetworkConfig, OptimConfig, SSLConfig, TrainConfig
 
 
@@ -93,13 +94,31 @@ class AgentConfig(StrictModel):
                            ssl=self.ssl, init=self.init)
 
 
+class OnlineEvaluationConfig(StrictModel):
+    """What an online run measures when it ends, besides its windows.
+
+    ``sim``: the final policy's closed-loop greedy success on held-out bins (``resolution`` None: the run's),
+    exactly as ``sslbench evaluate RUN_DIR --sim`` plays them (the EMA weights, argmax Q with the failure
+    taboo, no exploration), beside the heuristic's and a random policy's on the same bins. A run without
+    training steps (``train_steps_per_attempt: 0``, the control) measures the warm start itself there."""
+
+    sim: SimEvalConfig | None = Field(None, description="closed-loop greedy success of the final policy on "
+                                      "held-out bins (None: not measured)")
+
+
 class OnlineConfig(AgentConfig):
-    """Everything one simulated online run needs; written fully resolved to ``RUN_DIR/config.json``."""
+    """Everything one simulated online run needs; written fully resolved to ``RUN_DIR/config.json``.
+
+    ``evaluation`` is left out of the dump while it measures nothing, so the config (and the run id) of a
+    run made before the field existed is unchanged."""
 
     kind: Literal["online"] = "online"
     bins: int = Field(60, ge=1, description="episodes (bins) to run")
     sim: SimConfig = Field(default_factory=SimConfig)
     dataset: bool = Field(True, description="ingest the episode logs into RUN_DIR/dataset when the run ends")
+    evaluation: OnlineEvaluationConfig = Field(default_factory=OnlineEvaluationConfig)
+
+    dump_omits = {"evaluation": OnlineEvaluationConfig()}
 
     def agent_config(self) -> AgentConfig:
         """The agent's part of this config."""

@@ -91,8 +91,11 @@ def agent_setup(cfg: OnlineConfig, ccfg):
     return AgentSetup(run_uid="sim", config=cfg.agent_config(), cell=SimCell.cell_info(ccfg))
 
 
-def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) -> dict:
-    """Run (or resume, or extend) the online run in ``out_dir``; returns result.json."""
+def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True,
+               cache_dir: str | Path | None = None) -> dict:
+    """Run (or resume, or extend) the online run in ``out_dir``; returns result.json. With
+    ``evaluation.sim`` the final policy is then played on held-out bins (:func:`final_evaluation`; the
+    heuristic's and the random policy's rates there cached in ``cache_dir`` when given)."""
     from sslbench.online.agent import Agent
 
     out = Path(out_dir)
@@ -119,8 +122,27 @@ def run_online(cfg: OnlineConfig, out_dir: str | Path, progress: bool = True) ->
     if cfg.dataset and agent.status == "ok":
         dataset = ingest_run(out, cfg.sim.resolution, agent.bins_done)
     res = result(cfg, agent.state, agent.metrics, agent.device, dataset)
+    if cfg.evaluation.sim is not None and agent.status == "ok":
+        res.update(final_evaluation(cfg, out / CHECKPOINT, cache_dir))
     write_json(out / "result.json", res)
     return res
+
+
+def final_evaluation(cfg: OnlineConfig, checkpoint: Path, cache_dir: str | Path | None = None) -> dict:
+    """The run's final policy, greedy on the held-out bins of ``evaluation.sim``: what ``sslbench evaluate
+    RUN_DIR --sim`` measures (the checkpoint's EMA weights, argmax Q with the failure taboo). Keys
+    ``sim_success_rate``, ``sim_heuristic_success_rate``, ``sim_random_success_rate``, ``sim_attempts``,
+    ``sim_bins_cleared`` and ``sim`` (the whole result), as a training run's result has them."""
+    from sslbench.train import checkpoint_eval as ce
+
+    sim_cfg = cfg.evaluation.sim
+    if sim_cfg.resolution is None:
+        sim_cfg = sim_cfg.model_copy(update={"resolution": cfg.sim.resolution})
+    net, ckpt = ce.load(checkpoint, cfg.device)
+    sim = ce.evaluate_in_sim(net, ckpt, sim_cfg, cache_dir=cache_dir)
+    return {"sim_success_rate": sim["success_rate"], "sim_heuristic_success_rate": sim["heuristic_success_rate"],
+            "sim_random_success_rate": sim["random_success_rate"], "sim_attempts": sim["attempts"],
+            "sim_bins_cleared": sim["bins_cleared"], "sim": sim}
 
 
 def result(cfg: OnlineConfig, state: dict, metrics, device, dataset: str | None) -> dict:

@@ -122,7 +122,9 @@ def prepare_checkpoint(recipe: OnlineRecipe, progress: bool = True, log=print) -
 
 def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | Path, fingerprint: str | None,
                 only: str | None = None, device: str | None = None):
-    """Every run (``--only`` applied) as the runner's PlannedRun, seed-major.
+    """Every run (``--only`` applied) as the runner's PlannedRun, seed-major, and within a seed the longest
+    first (:func:`relative_cost`): a pool of workers then ends its last seed at about the same time on
+    every worker, where the grid's order would leave a worker idle behind the last SSL run.
 
     Returns (runs, {run_id: OnlineConfig}, points in the grid)."""
     from sslbench.runner.only import parse_only
@@ -154,12 +156,22 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
                                config=cfg.model_dump(mode="json"), run_dir=str(run_dir), meta=meta,
                                config_model=CONFIG_MODEL))
     seeds = sorted({r.axes["seed"] for r in runs})
-    runs.sort(key=lambda r: seeds.index(r.axes["seed"]))
+    runs.sort(key=lambda r: (seeds.index(r.axes["seed"]), -relative_cost(specs[r.run_id])))
     return runs, specs, len(points)
 
 
+def relative_cost(cfg: OnlineConfig) -> float:
+    """A run's rough cost in simulated grasps, for ordering only: each attempt one grasp plus its training
+    steps, an ON step about a grasp's time and an SSL step (two views, pseudo-labels) about twice that
+    (docs/learning.md section 4 measured ~0.07 s a grasp, ~0.08 s an ON step, ~0.16 s an SSL step)."""
+    step = 1.0 if cfg.ssl.variant == "on" else 2.0
+    return cfg.bins * cfg.max_attempts_per_bin * (1.0 + step * cfg.train_steps_per_attempt)
+
+
 def run_task(cfg: OnlineConfig, run_dir: str | Path, progress: bool = False) -> dict:
-    """The worker's train function: one online run (``cfg`` already validated, threads and device set)."""
+    """The worker's train function: one online run (``cfg`` already validated, threads and device set); the
+    held-out baselines of ``evaluation.sim`` are cached beside the runs (``RUNS_DIR/.cache``), since every
+    run of a grid is scored on the same bins."""
     from sslbench.online.loop import run_online
 
-    return run_online(cfg, run_dir, progress=progress)
+    return run_online(cfg, run_dir, progress=progress, cache_dir=Path(run_dir).parent / ".cache")

@@ -262,7 +262,7 @@ def _describe(cells: pd.DataFrame):
     label = Labeller(list(cells["key"]))
 
     def words(k) -> str:
-        if k.method == "on":
+        if k.method in ("on", "control"):
             return label(k)
         return f"{label(k)} S={'Y' if k.soft else 'N'} C={'Y' if k.contextual else 'N'} {topk_label(k.topk)}"
 
@@ -350,10 +350,11 @@ def _build_online(report: Report, runs, expected, figures: bool) -> None:
     report.tables.append(onl.table2(report.online, comps))
     report.online_findings = fnd.online_findings(report.online)
     frames = []
-    for name in ("success_rate", "bin_completion_rate"):
-        c = comps[name]
-        frames.append(pd.DataFrame(cmp.comparison_rows(list(c["vs_on"].values()), c["metric"],
-                                                       _describe(report.online))).assign(metric=name))
+    for name, c in comps.items():
+        rows = cmp.comparison_rows([*c["vs_on"].values(), *c["vs_control"].values()], c["metric"],
+                                   _describe(report.online))
+        if rows:
+            frames.append(pd.DataFrame(rows).assign(metric=name))
     report.online_comparisons = pd.concat(frames, ignore_index=True) if frames else None
     if figures:
         fig = figs.online_figure(onl.online_curves(runs))
@@ -407,7 +408,7 @@ def _markdown_report(rep: Report, with_figures: bool) -> str:
         if t.name not in first:
             parts.append(to_markdown(t))
     if rep.online_findings:
-        parts.append(fnd.findings_markdown(rep.online_findings, "The paper's Table II ordering on this data"))
+        parts.append(fnd.findings_markdown(rep.online_findings, "The paper's Table II findings on this data"))
     if with_figures and rep.figures:
         parts += ["### Figures", ""]
         for stem, (_, caption) in rep.figures.items():
@@ -460,7 +461,7 @@ def report_files(rep: Report, formats=FORMATS, figures: bool = True) -> dict[str
             files["findings.tex"] = fnd.findings_latex(rep.findings)
         if rep.online_findings:
             files["findings_online.tex"] = fnd.findings_latex(rep.online_findings,
-                                                              "The paper's Table II ordering on this data")
+                                                              "The paper's Table II findings on this data")
         files["report.tex"] = _latex_report(rep)
     if "csv" in formats:
         files["runs.csv"] = _runs_csv(rep.runs)

@@ -18,7 +18,8 @@ from sslbench.report.metrics import METRICS, Metric
 from sslbench.report.runs import METHOD_NAME, CellKey, Run, sort_key
 from sslbench.report.tables import Labeller, topk_label
 
-METHOD_COLOR = {"flexmatch": "tab:blue", "freematch": "tab:orange", "fixmatch": "tab:green", "on": "0.35"}
+METHOD_COLOR = {"flexmatch": "tab:blue", "freematch": "tab:orange", "fixmatch": "tab:green", "on": "0.35",
+                "control": "black"}
 ON_STYLES = [":", "-.", (0, (1, 3)), (0, (5, 2, 1, 2))]
 FACTOR_WORDS = {"contextual": "contextual curriculum", "soft": "soft weighting"}
 
@@ -157,9 +158,14 @@ def online_figure(curves: dict):
     fig, (ax,) = _new_figure()
     styles = ["-", "--", "-.", ":"]
     windows = sorted({c[5] for c in curves.values()})
-    for i, k in enumerate(sorted(curves, key=sort_key)):
+    variants = [k for k in sorted(curves, key=sort_key) if k.method != "control"]
+    for i, k in enumerate(variants):
         x, m, lo, hi, n, _ = curves[k]
         _band(ax, x, m, lo, hi, color=METHOD_COLOR.get(k.method), linestyle=styles[i % len(styles)], linewidth=1.8,
+              label=f"{variant_words(k)} (n={n})")
+    for k in (k for k in curves if k.method == "control"):  # the same bins without learning, for reference
+        x, m, lo, hi, n, _ = curves[k]
+        _band(ax, x, m, lo, hi, color=METHOD_COLOR["control"], linestyle=":", linewidth=1.6,
               label=f"{variant_words(k)} (n={n})")
     ax.set_xlabel("grasp attempts (online steps)")
     ax.set_ylabel(f"trailing success rate over the latest {'/'.join(map(str, windows))} bins (%)")
@@ -173,6 +179,8 @@ def variant_words(k: CellKey) -> str:
     """``FlexMatch (tau_lb 0.9), soft weighting on, contextual curriculum off`` ; ``no SSL`` for ON."""
     if k.method == "on":
         return "ON (no SSL)"
+    if k.method == "control":
+        return "the warm start, no training (control)"
     name = METHOD_NAME.get(k.method, k.method)
     if k.method == "fixmatch":
         return f"{name} (tau {k.tau:g})" if k.tau is not None else name

@@ -312,9 +312,46 @@ def finding_online_order(online: pd.DataFrame, metric: Metric, column: str, numb
                    stats.seeds_for_power(shown.test.dz), f"alpha 0.05, {names[i + 1]} vs {names[i]}")
 
 
+def finding_online_learning(online: pd.DataFrame, metric: Metric, column: str, number: str, claim: str) -> Finding:
+    """ON against the control (the warm start acting without training on the same bins), paired by seed."""
+    vals = {row["key"]: row[column] for _, row in online.iterrows() if row[column]}
+    on = next((k for k in vals if k.method == "on"), None)
+    control = next((k for k in vals if k.method == "control"), None)
+    if on is None or control is None:
+        return Finding(number, claim, "not checked", "needs ON runs and control runs (train_steps_per_attempt: 0) "
+                       "with this figure")
+    t = stats.paired_test(vals[on], vals[control], metric.log)
+    test = f"paired t-test (by seed) of ON against the control on {metric.label}"
+    if t is None:
+        return Finding(number, claim, "not checked", "ON and the control have fewer than two common seeds", test)
+    if t.p < stats.ALPHA:
+        status = "reproduced" if t.diff > 0 else "contradicted"
+    else:
+        status = "inconclusive"
+    detail = (f"ON {100 * t.mean_a:.1f}% against the warm start's {100 * t.mean_b:.1f}% "
+              f"({diff_ci(t, metric.factor, 'pp')}, n = {t.n} seeds)")
+    return Finding(number, claim, status, detail, test, t.p, diff_ci(t, metric.factor, "pp"),
+                   stats.seeds_for_power(t.dz), "alpha 0.05, ON vs the control")
+
+
 def online_findings(online: pd.DataFrame) -> list[Finding]:
-    return [finding_online_order(online, METRICS["success_rate"], "sr_values", "T2-SR"),
-            finding_online_order(online, METRICS["bin_completion_rate"], "bcr_values", "T2-BCR")]
+    """The paper's order of the variants (SR, BCR); with control runs in the grid also whether ON learned:
+    its windows above the warm start's on the same bins, and (where the runs measured it) its final policy
+    above the warm start on held-out bins."""
+    out = [finding_online_order(online, METRICS["success_rate"], "sr_values", "T2-SR"),
+           finding_online_order(online, METRICS["bin_completion_rate"], "bcr_values", "T2-BCR")]
+    if not any(k.method == "control" for k in online["key"]):
+        return out
+    out.append(finding_online_learning(
+        online, METRICS["success_rate"], "sr_values", "T2-learn",
+        "Online learning improves on the pretrained policy: ON's SR over the latest 15 bins is above the warm "
+        "start's on the same bins (paper Table II: ON 82.5% from a 64% pretrained policy)."))
+    if int(online["n_sim"].max()) > 0:
+        out.append(finding_online_learning(
+            online, METRICS["sim_success_rate"], "sim_values", "T2-final",
+            "ON's final policy grasps better than the warm start: greedy success on held-out bins above the "
+            "warm start's."))
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ render

@@ -11,7 +11,7 @@ from sslbench.report import stats
 from sslbench.report.compare import Comparison, adjust
 from sslbench.report.metrics import METRICS
 from sslbench.report.render import Cell, Table, ci_text
-from sslbench.report.runs import CellKey, Run
+from sslbench.report.runs import CONTROL, CellKey, Run
 from sslbench.report.stats import ALPHA, ci_method_text, mean_ci
 from sslbench.report.tables import Labeller, _per_seed, group_by_cell, sample_std, yn
 
@@ -37,8 +37,9 @@ def aggregate_online(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFr
         usable = [r for r in rs if r.status != "failed"]
         sr_v = _per_seed(usable, lambda r: _num(r.result.get("success_rate")))
         bcr_v = _per_seed(usable, lambda r: _num(r.result.get("bin_completion_rate")))
-        sr, bcr = [100 * v for v in sr_v.values()], [100 * v for v in bcr_v.values()]
-        sr_ci, bcr_ci = mean_ci(sr, clip=(0.0, 100.0)), mean_ci(bcr, clip=(0.0, 100.0))
+        sim_v = _per_seed(usable, lambda r: _num(r.result.get("sim_success_rate")))
+        sr, bcr, sim = ([100 * v for v in vs.values()] for vs in (sr_v, bcr_v, sim_v))
+        sr_ci, bcr_ci, sim_ci = (mean_ci(v, clip=(0.0, 100.0)) for v in (sr, bcr, sim))
         rows.append({
             "method": key.method, "tau": key.tau, "tau_lb": key.tau_lb, "soft": key.soft,
             "contextual": key.contextual, "topk": "full" if key.topk is None else key.topk,
@@ -49,11 +50,13 @@ def aggregate_online(runs: list[Run], expected: dict[CellKey, int]) -> pd.DataFr
             "sr_pct_std": _nan(sample_std(sr)),
             "bcr_pct_mean": bcr_ci.mean, "bcr_pct_ci_low": bcr_ci.low, "bcr_pct_ci_high": bcr_ci.high,
             "bcr_pct_std": _nan(sample_std(bcr)), "ci_method": sr_ci.method,
-            "n_sr": len(sr), "n_bcr": len(bcr),
+            "sim_pct_mean": sim_ci.mean, "sim_pct_ci_low": sim_ci.low, "sim_pct_ci_high": sim_ci.high,
+            "sim_attempts": sum(int(_num(r.result.get("sim_attempts")) or 0) for r in usable),
+            "n_sr": len(sr), "n_bcr": len(bcr), "n_sim": len(sim),
             "attempts": sum(int(_num(r.result.get("attempts")) or 0) for r in rs),
             "bins": sum(int(_num(r.result.get("bins")) or 0) for r in rs),
             "seeds": " ".join(str(r.seed) for r in rs), "run_dirs": " ".join(r.path.name for r in rs),
-            "key": key, "sr_values": sr_v, "bcr_values": bcr_v,
+            "key": key, "sr_values": sr_v, "bcr_values": bcr_v, "sim_values": sim_v,
         })
     return pd.DataFrame(rows)
 
@@ -62,22 +65,36 @@ def _nan(x: float | None) -> float:
     return math.nan if x is None else x
 
 
+#: the figures Table II compares: the windows' SR and BCR, and the final policy's greedy held-out success
+COMPARED = (("success_rate", "sr_values"), ("bin_completion_rate", "bcr_values"), ("sim_success_rate", "sim_values"))
+
+
 def online_comparisons(online: pd.DataFrame) -> dict[str, dict]:
-    """Per metric (SR, BCR): every variant against ON (one Holm family) and the best against the next."""
+    """Per figure (SR, BCR, greedy held-out success), each a Holm family of paired-by-seed tests: every variant
+    against ON (``vs_on``), every variant against the control (``vs_control``: the warm start acting without
+    training on the same bins, where the runs have one) and the best variant against the next (``best``)."""
     out = {}
-    for metric, column in ((METRICS["success_rate"], "sr_values"), (METRICS["bin_completion_rate"], "bcr_values")):
+    for name, column in COMPARED:
+        metric = METRICS[name]
         vals = {row["key"]: row[column] for _, row in online.iterrows() if row[column]}
-        on = next((k for k in vals if k.method == "on"), None)
+        control = next((k for k in vals if k.method == CONTROL), None)
+        variants = {k: v for k, v in vals.items() if k.method != CONTROL}
+        on = next((k for k in variants if k.method == "on"), None)
         comps = [] if on is None else [Comparison("vs ON", k, on, stats.paired_test(v, vals[on], metric.log))
-                                       for k, v in vals.items() if k != on]
+                                       for k, v in variants.items() if k != on]
         adjust(comps)
-        means = {k: float(np.mean(list(v.values()))) for k, v in vals.items()}
+        learned = [] if control is None else [
+            Comparison("vs control", k, control, stats.paired_test(v, vals[control], metric.log))
+            for k, v in variants.items()]
+        adjust(learned)
+        means = {k: float(np.mean(list(v.values()))) for k, v in variants.items()}
         best = None
         if len(means) >= 2:
             a, b = sorted(means, key=lambda k: -means[k])[:2]
             best = Comparison("best vs next", a, b, stats.paired_test(vals[a], vals[b], metric.log))
             adjust([best])
-        out[metric.name] = {"metric": metric, "vs_on": {c.a: c for c in comps}, "best": best}
+        out[name] = {"metric": metric, "vs_on": {c.a: c for c in comps}, "best": best,
+                     "vs_control": {c.a: c for c in learned}}
     return out
 
 
@@ -87,13 +104,29 @@ def _pct_cell(mean: float, low: float, high: float, n: int, n_expected: int) -> 
     return Cell(ci_text(mean, low, high), n_note=f"n={n}" if n < n_expected else None)
 
 
+def _signed_ci(t) -> str:
+    """``+10.8 [+3.2, +18.4]`` (percentage points) of a paired test on fractions."""
+    from sslbench.report.compare import signed  # noqa: PLC0415
+
+    e, lo, hi = signed(t.effect(100.0))
+    return f"{e} [{lo}, {hi}]"
+
+
 def table2(online: pd.DataFrame, comps: dict | None = None) -> Table:
-    """Measured SR and BCR per variant (mean [95% CI]), marks against ON, the paper's values beside them."""
+    """Measured SR and BCR per variant (mean [95% CI]), marks against ON, the paper's values beside them.
+
+    Where the runs have a control (the warm start acting without training on the same bins) its row comes
+    first and two columns show what learning did: each variant's SR minus the control's, paired by seed
+    (mean [95% CI]; + / − where significant, Holm over the variants), and, where the runs measured it
+    (``evaluation.sim``), the final policy's greedy success on held-out bins (the control's: the warm
+    start's), marked + / − against the control's."""
     from sslbench.report.paper import paper_table2  # noqa: PLC0415
 
     comps = comps if comps is not None else online_comparisons(online)
     paper = {_table2_key(k): r for k, (_, r) in zip(paper_table2()["key"], paper_table2().iterrows())}
     label = Labeller(list(online["key"]))
+    has_control = any(k.method == CONTROL for k in online["key"])
+    has_sim = bool(len(online)) and int(online["n_sim"].max()) > 0
     rows = []
     for _, r in online.iterrows():
         k = r["key"]
@@ -108,6 +141,21 @@ def table2(online: pd.DataFrame, comps: dict | None = None) -> Table:
                 cell.marks = {"better": "+", "worse": "−"}.get(on_c.verdict(m), "")
             best = c.get("best")
             cell.bold = best is not None and best.a == k and best.verdict(m) == "better"
+        extra = []
+        if has_control:
+            c = comps.get("success_rate", {})
+            vs = c.get("vs_control", {}).get(k)
+            gain = Cell("—" if vs is None or vs.test is None else _signed_ci(vs.test))
+            if vs is not None:
+                gain.marks = {"better": "+", "worse": "−"}.get(vs.verdict(c["metric"]), "")
+            extra.append(gain)
+        if has_sim:
+            sim = _pct_cell(r["sim_pct_mean"], r["sim_pct_ci_low"], r["sim_pct_ci_high"], r["n_sim"], r["n_expected"])
+            c = comps.get("sim_success_rate", {})
+            vs = c.get("vs_control", {}).get(k)
+            if vs is not None:
+                sim.marks = {"better": "+", "worse": "−"}.get(vs.verdict(c["metric"]), "")
+            extra.append(sim)
         if r["n_failed"]:
             sr.failed = bcr.failed = str(r["n_failed"])
         if r["n_diverged"]:
@@ -115,7 +163,7 @@ def table2(online: pd.DataFrame, comps: dict | None = None) -> Table:
         name = label(k)
         if k.topk is not None:
             name += f" top-{k.topk}"
-        rows.append([Cell(name), Cell(yn(k, "soft")), Cell(yn(k, "contextual")), sr, bcr,
+        rows.append([Cell(name), Cell(yn(k, "soft")), Cell(yn(k, "contextual")), sr, bcr, *extra,
                      Cell("" if p is None else f"{p['grasp_success_rate_pct']:g}"),
                      Cell("" if p is None else f"{p['bin_completion_rate_pct']:g}"),
                      Cell(str(r["attempts"])), Cell(str(r["bins"]))])
@@ -124,12 +172,26 @@ def table2(online: pd.DataFrame, comps: dict | None = None) -> Table:
                f"15 bins, in %, higher is better: mean [95% CI] over n = {seeds} seeds per variant; CI: "
                f"{ci_method_text(online['ci_method'])}, clipped to [0, 100]. + / −: better / worse than ON (paired by "
                f"seed, Holm-adjusted p < {ALPHA:g}). Bold: the best variant, only where a paired test shows it better "
-               "than the next best. Paper columns: the paper's Table II (physical Franka robot, 2 seeds), for the "
-               "variants it reports. Attempts and bins: totals over seeds. † d/n: d of n seeds diverged; ‡ f: f seeds "
-               "failed.")
-    return Table("table2", "Table II: online learning (SR, BCR %)",
-                 ["Method", "S", "C", "SR (%)", "BCR (%)", "Paper SR", "Paper BCR", "Attempts", "Bins"],
-                 rows, caption, "lccrrrrrr")
+               "than the next best.")
+    header = ["Method", "S", "C", "SR (%)", "BCR (%)"]
+    if has_control:
+        header.append("SR − WS (pp)")
+        caption += (" Warm start (no training), WS: the control, the warm start acting on the same bins and seeds "
+                    "without training steps; SR − WS: a variant's SR minus the control's, paired by seed, mean [95% "
+                    "CI] in percentage points, + / − where significant (Holm over the variants): what online "
+                    "learning added.")
+    if has_sim:
+        header.append("Greedy held-out (%)")
+        attempts = sorted({int(a / max(n, 1)) for a, n in zip(online["sim_attempts"], online["n_sim"]) if n})
+        caption += (" Greedy held-out: the final policy's closed-loop success on held-out bins "
+                    f"({'/'.join(map(str, attempts))} attempts a run; argmax Q with the failure taboo, no exploration: "
+                    "sslbench evaluate RUN --sim), mean [95% CI] over seeds; the control's is the warm start's; + / − "
+                    "against the control's (paired by seed, Holm over the variants).")
+    caption += (" Paper columns: the paper's Table II (physical Franka robot, 2 seeds), for the variants it reports. "
+                "Attempts and bins: totals over seeds. † d/n: d of n seeds diverged; ‡ f: f seeds failed.")
+    header += ["Paper SR", "Paper BCR", "Attempts", "Bins"]
+    align = "lcc" + "r" * (len(header) - 3)
+    return Table("table2", "Table II: online learning (SR, BCR %)", header, rows, caption, align)
 
 
 def online_curves(runs: list[Run], points: int = 200) -> dict[CellKey, tuple]:

@@ -20,9 +20,12 @@ from typing import Any
 from sslbench.errors import UserError
 from sslbench.runner.store import EXECUTION_FIELDS
 
-METHOD_ORDER = ("on", "fixmatch", "freematch", "flexmatch")
-METHOD_SHORT = {"on": "ON", "fixmatch": "FI", "flexmatch": "FL", "freematch": "FR"}
-METHOD_NAME = {"on": "ON", "fixmatch": "FixMatch", "flexmatch": "FlexMatch", "freematch": "FreeMatch"}
+#: ``control``: an online run without training steps (the warm start acting alone on the run's bins)
+METHOD_ORDER = ("control", "on", "fixmatch", "freematch", "flexmatch")
+METHOD_SHORT = {"control": "WS", "on": "ON", "fixmatch": "FI", "flexmatch": "FL", "freematch": "FR"}
+METHOD_NAME = {"control": "warm start, no training", "on": "ON", "fixmatch": "FixMatch", "flexmatch": "FlexMatch",
+               "freematch": "FreeMatch"}
+CONTROL = "control"
 
 
 @dataclass(frozen=True, order=True)
@@ -152,6 +155,8 @@ def _load_run(path: Path) -> Run:
     kind = "online" if result.get("kind") == "online" else "offline"
     train_size = config.get("train_size") if config.get("train_size") is not None else result.get("train_size")
     key = cell_key(ssl, None if kind == "online" or train_size is None else int(train_size))
+    if kind == "online" and config.get("train_steps_per_attempt") == 0:  # the warm start acting alone
+        key = CellKey(CONTROL, None, None, False, False, None, None)
     return Run(
         path=path,
         run_id=str(info.get("run_id") or path.name),

@@ -122,7 +122,7 @@ class Labeller:
     """Row labels in the paper's style (ON 500, FI C0.95, FL L0.9), made unambiguous for this grid."""
 
     def __init__(self, keys: list[CellKey]):
-        ssl = [k for k in keys if k.method != "on"]
+        ssl = [k for k in keys if k.method not in ("on", "control")]
         self.ssl_sizes = sorted({k.train_size for k in ssl if k.train_size is not None})
         taus: dict[str, set] = {}
         for k in ssl:
@@ -130,6 +130,8 @@ class Labeller:
         self.many_taus = {m for m, t in taus.items() if len(t) > 1}
 
     def __call__(self, key: CellKey) -> str:
+        if key.method == "control":
+            return "Warm start (no training)"
         if key.method == "on":
             return f"ON {key.train_size}" if key.train_size is not None else "ON"
         parts = [METHOD_SHORT.get(key.method, key.method)]
@@ -147,7 +149,7 @@ def topk_label(k) -> str:
 
 
 def yn(key: CellKey, attr: str) -> str:
-    return "" if key.method == "on" else ("Y" if getattr(key, attr) else "N")
+    return "" if key.method in ("on", "control") else ("Y" if getattr(key, attr) else "N")
 
 
 def layout(cells: pd.DataFrame) -> tuple[list[CellKey], list]:
