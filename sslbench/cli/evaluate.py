@@ -25,7 +25,9 @@ def evaluate(
                                  "actor on truly graspable pixels): which head holds it back. A diagnostic: a robot has no ground truth."),
     scene_set: str = typer.Option("online", "--scene-set", help="--sim bins: online (10-12 everyday objects) or offline."),
     objects: str = typer.Option(None, "--objects", help="--sim objects per bin, N or LO-HI (online 10-12, offline 4)."),
-    attempts: int = typer.Option(100, "--attempts", help="--sim grasp attempts in all."),
+    attempts: int = typer.Option(100, "--attempts", help="--sim grasp attempts in all (the bins come in a fixed "
+                                 "order; the first ~200 attempts' bins are easier than the average: 1000 for an "
+                                 "absolute level, docs/learning.md)."),
     seed: int = typer.Option(None, "--seed", help="--sim scene seed (default: the held-out seed 4242)."),
     resolution: int = typer.Option(None, "--resolution", help="--sim heightmap size (default: the checkpoint's)."),
     camera: str = typer.Option("320x240", "--camera", help="--sim render size WxH."),
