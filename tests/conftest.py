@@ -67,7 +67,10 @@ def _alive(pids: set[int]) -> set[int]:
 def _kill_mid_run(tmp_path, args: list[str], started, how: str) -> tuple[int, str]:
     """See the fixture :func:`kill_mid_run`."""
     with open(tmp_path / "stderr", "w+") as err:
-        proc = subprocess.Popen([sys.executable, "-c", "from sslbench.cli import main; main()", *args],
+        # Ctrl-C handled as in a terminal's command even when this suite runs in a background job, which starts
+        # with SIGINT ignored (POSIX, without job control) and would pass that on: a Python started so ignores it
+        proc = subprocess.Popen([sys.executable, "-c", "import signal; signal.signal(signal.SIGINT, "
+                                 "signal.default_int_handler); from sslbench.cli import main; main()", *args],
                                 env={**os.environ, "OMP_NUM_THREADS": "1"}, stdout=subprocess.DEVNULL, stderr=err,
                                 start_new_session=True)  # its own process group, as a terminal gives it
         pids: set[int] = set()
