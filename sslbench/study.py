@@ -317,7 +317,9 @@ def _run_in_processes(study: Study, wave: list[tuple[Setting, int]], runs: Path,
                 proc, reader, index = live.pop(sentinel)
                 errors[index] = _outcome(proc, reader, *wave[index])
     except BaseException:
-        stop_processes([proc for proc, _, _ in live.values()])
+        from sslbench.runner.engines import stop_children
+
+        stop_children([proc for proc, _, _ in live.values()])
         raise
     return errors
 
@@ -342,42 +344,29 @@ def _sigint_ignored():
 def _outcome(proc, reader, s: Setting, seed: int) -> BaseException | None:
     """What a finished setting process reported (None: success), or why it reported nothing."""
     try:
-        report = reader.recv() if reader.poll() else EOFError()
-    except (EOFError, OSError):
-        report = EOFError()
+        return reader.recv()
+    except (EOFError, OSError):  # killed, out of memory, crashed in C: it sent nothing
+        proc.join()
+        return RuntimeError(f"study: {s.name} seed {seed}: its process ended with exit code {proc.exitcode} "
+                            "without a result")
     finally:
         reader.close()
         proc.join()
-    if isinstance(report, EOFError):  # killed, out of memory, crashed in C
-        return RuntimeError(f"study: {s.name} seed {seed}: its process ended with exit code {proc.exitcode} "
-                            "without a result")
-    return report
-
-
-def stop_processes(procs: list, grace_s: float = 5.0) -> None:
-    """SIGTERM each of ``procs`` once, SIGKILL those left after ``grace_s``: a stopped setting's run directory
-    keeps its last checkpoint, so the same command resumes it."""
-    import time
-
-    for proc in procs:
-        proc.terminate()
-    deadline = time.monotonic() + grace_s
-    for proc in procs:
-        proc.join(max(0.0, deadline - time.monotonic()))
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
 
 
 def _setting_process(study_json: str, name: str, seed: int, runs: str, conn) -> None:
     """One setting in its own process: Ctrl-C is left to the study process (it stops this one), SIGTERM exits
     cleanly, and the process exits by itself once the study process is gone (see ``worker_init``)."""
+    import torch
+
     from sslbench.runner.engines import worker_init
 
     worker_init()
+    torch.set_num_threads(1)
     error: BaseException | None = None
     try:
-        _run_in_worker(study_json, name, seed, runs)
+        study = Study.model_validate_json(study_json)
+        run_setting(study, next(s for s in study.settings if s.name == name), seed, Path(runs), progress=False)
     except Exception as exc:  # SystemExit (SIGTERM: the study stops this process) is not reported
         error = exc
     try:
@@ -385,14 +374,6 @@ def _setting_process(study_json: str, name: str, seed: int, runs: str, conn) -> 
     except Exception:  # an exception that does not pickle: its type and message
         conn.send(RuntimeError(f"{type(error).__name__}: {error}"))
     conn.close()
-
-
-def _run_in_worker(study_json: str, name: str, seed: int, runs: str) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    study = Study.model_validate_json(study_json)
-    run_setting(study, next(s for s in study.settings if s.name == name), seed, Path(runs), progress=False)
 
 
 def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool = True) -> dict:

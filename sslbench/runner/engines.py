@@ -250,10 +250,11 @@ def stop_until_done(futures: Iterable[cf.Future], timeout_s: float = 60.0) -> No
         time.sleep(0.1)
 
 
-def stop_children(grace_s: float = 5.0) -> None:
-    """SIGTERM to every process this one started (the pool's workers), SIGKILL to those left after ``grace_s``:
-    a run's directory keeps its last checkpoint, so the same command resumes it."""
-    children = multiprocessing.active_children()
+def stop_children(procs: list | None = None, grace_s: float = 5.0) -> None:
+    """SIGTERM each of ``procs`` (default: every process this one started, such as the pool's workers) once,
+    SIGKILL those left after ``grace_s``: a run's directory keeps its last checkpoint, so the same command
+    resumes it."""
+    children = multiprocessing.active_children() if procs is None else procs
     for proc in children:
         proc.terminate()
     deadline = time.monotonic() + grace_s
@@ -261,7 +262,7 @@ def stop_children(grace_s: float = 5.0) -> None:
         proc.join(max(0.0, deadline - time.monotonic()))
         if proc.is_alive():
             proc.kill()
-            proc.join(1.0)
+            proc.join()
 
 
 class RayEngine:
