@@ -29,7 +29,6 @@ heuristic and random policies on the same bins).
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 from typing import Any, Literal
@@ -286,94 +285,40 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
 
 
 def _run_in_processes(study: Study, wave: list[tuple[Setting, int]], runs: Path, workers: int) -> list:
-    """Run ``wave``'s items ``workers`` at a time, each in a fresh spawned process that reports back through
-    a pipe of its own; returns each item's exception (None when it succeeded), in wave order. A failing item
-    lets the others finish. On Ctrl-C (or any exception here) the processes in flight are stopped and no
-    other is started.
-
-    Deliberately not a ``ProcessPoolExecutor``: stopping its workers mid-task can leave its shared call and
-    result queues torn or locked by a dead worker, and its shutdown then waits forever (seen as a Ctrl-C that
-    never returned). Here no process shares a queue or a lock with another, so stopping one is only a signal."""
+    """Run ``wave``'s items ``workers`` at a time, each in a fresh spawned process
+    (:class:`~sslbench.runner.processes.UnitProcesses`); returns each item's exception (None when it
+    succeeded), in wave order. A failing item lets the others finish. On Ctrl-C (or any exception here) the
+    processes in flight are stopped and no other is started."""
     import multiprocessing
-    from multiprocessing.connection import wait
 
-    ctx = multiprocessing.get_context("spawn")
+    from sslbench.runner.engines import worker_init
+    from sslbench.runner.processes import ProcessFailed, UnitProcesses
+
+    units = UnitProcesses(multiprocessing.get_context("spawn"), workers, initializer=worker_init, name="sslbench-study")
     study_json = study.model_dump_json()
-    queued = list(enumerate(wave))
-    live: dict[Any, tuple[Any, Any, int]] = {}  # sentinel -> (process, its result pipe's reading end, item)
+    for index, (s, seed) in enumerate(wave):
+        units.submit(index, _setting_process, study_json, s.name, seed, str(runs))
     errors: list[BaseException | None] = [None] * len(wave)
     try:
-        while queued or live:
-            while queued and len(live) < workers:
-                index, (s, seed) = queued.pop(0)
-                reader, writer = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_setting_process, args=(study_json, s.name, seed, str(runs), writer),
-                                   name=f"sslbench-study-{s.name}-seed{seed}")
-                with _sigint_ignored():  # inherited through exec: a Ctrl-C while it starts is the study's only
-                    proc.start()
-                writer.close()  # the child holds the only writing end: EOF once it is gone
-                live[proc.sentinel] = (proc, reader, index)
-            for sentinel in wait(list(live)):
-                proc, reader, index = live.pop(sentinel)
-                errors[index] = _outcome(proc, reader, *wave[index])
+        while units.running() or units.queued():
+            for index, _, error in units.wait():
+                s, seed = wave[index]
+                errors[index] = RuntimeError(f"study: {s.name} seed {seed}: {error}") if isinstance(error, ProcessFailed) else error
     except BaseException:
-        from sslbench.runner.engines import stop_children
-
-        stop_children([proc for proc, _, _ in live.values()])
+        units.stop()
         raise
     return errors
 
 
-@contextlib.contextmanager
-def _sigint_ignored():
-    """SIGINT ignored while a child is started (from the main thread): a spawned Python that starts with SIGINT
-    ignored keeps it so, so a Ctrl-C while its imports run reaches the study process only (no traceback)."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _outcome(proc, reader, s: Setting, seed: int) -> BaseException | None:
-    """What a finished setting process reported (None: success), or why it reported nothing."""
-    try:
-        return reader.recv()
-    except (EOFError, OSError):  # killed, out of memory, crashed in C: it sent nothing
-        proc.join()
-        return RuntimeError(f"study: {s.name} seed {seed}: its process ended with exit code {proc.exitcode} "
-                            "without a result")
-    finally:
-        reader.close()
-        proc.join()
-
-
-def _setting_process(study_json: str, name: str, seed: int, runs: str, conn) -> None:
-    """One setting in its own process: Ctrl-C is left to the study process (it stops this one), SIGTERM exits
-    cleanly, and the process exits by itself once the study process is gone (see ``worker_init``)."""
+def _setting_process(study_json: str, name: str, seed: int, runs: str) -> None:
+    """One setting in its own process (one torch thread): Ctrl-C is left to the study process (it stops this
+    one), SIGTERM exits cleanly, and the process exits by itself once the study process is gone (see
+    :func:`~sslbench.runner.engines.worker_init`, its initializer)."""
     import torch
 
-    from sslbench.runner.engines import worker_init
-
-    worker_init()
     torch.set_num_threads(1)
-    error: BaseException | None = None
-    try:
-        study = Study.model_validate_json(study_json)
-        run_setting(study, next(s for s in study.settings if s.name == name), seed, Path(runs), progress=False)
-    except Exception as exc:  # SystemExit (SIGTERM: the study stops this process) is not reported
-        error = exc
-    try:
-        conn.send(error)
-    except Exception:  # an exception that does not pickle: its type and message
-        conn.send(RuntimeError(f"{type(error).__name__}: {error}"))
-    conn.close()
+    study = Study.model_validate_json(study_json)
+    run_setting(study, next(s for s in study.settings if s.name == name), seed, Path(runs), progress=False)
 
 
 def run_setting(study: Study, s: Setting, seed: int, runs: Path, progress: bool = True) -> dict:

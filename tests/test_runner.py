@@ -224,26 +224,24 @@ def test_killing_ablate_stops_its_workers(tmp_path, dataset, how, kill_mid_run):
 
 
 def _engine_with_a_sleeper():
-    """A local engine whose one worker is busy for two minutes."""
+    """A local engine whose one worker is busy for two minutes; returns it and the worker process."""
+    import multiprocessing
+
     from sslbench.runner.engines import LocalEngine
 
     engine = LocalEngine(EngineOptions(workers=1, threads=1))
-    fut = engine.pool.submit(time.sleep, 120)
-    engine.futures[fut] = [{"name": "sleeper"}]
-    import multiprocessing
-
-    deadline = time.monotonic() + 30
-    while not (fut.running() and multiprocessing.active_children()) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.0)  # the worker has taken the task (running() is true once it is queued)
-    assert fut.running()
-    return engine, fut
+    engine.groups[0] = [{"name": "sleeper"}]
+    engine.units.submit(0, time.sleep, 120)
+    assert engine.units.wait(timeout=1.0) == []  # started, still sleeping
+    (proc,) = multiprocessing.active_children()
+    assert engine.running() == 1 and proc.is_alive()
+    return engine, proc
 
 
 def test_a_signal_is_raised_by_poll_and_close_stops_the_run_in_flight(capfd):
     """The handler only records the signal (no exit from inside another ``except``); the next poll exits 143 and
     close stops the worker and says so."""
-    engine, fut = _engine_with_a_sleeper()
+    engine, proc = _engine_with_a_sleeper()
     t0 = time.monotonic()
     engine._interrupt(signal.SIGTERM, None)  # what the handler does when the signal comes
     with pytest.raises(SystemExit) as poll_exit:
@@ -251,16 +249,16 @@ def test_a_signal_is_raised_by_poll_and_close_stops_the_run_in_flight(capfd):
     with pytest.raises(SystemExit) as close_exit:
         engine.close()
     assert poll_exit.value.code == close_exit.value.code == 128 + signal.SIGTERM
-    assert fut.done() and time.monotonic() - t0 < 20
+    assert not proc.is_alive() and engine.pending() == 0 and time.monotonic() - t0 < 20
     assert "interrupted: 1 run in flight stopped; rerun the same command to resume" in capfd.readouterr().err
 
 
 def test_closing_the_engine_on_an_error_stops_the_run_in_flight():
     """Reached through an error of the caller's (no signal), close stops the worker rather than wait two minutes."""
-    engine, fut = _engine_with_a_sleeper()
+    engine, proc = _engine_with_a_sleeper()
     t0 = time.monotonic()
     engine.close()
-    assert fut.done() and time.monotonic() - t0 < 20
+    assert not proc.is_alive() and time.monotonic() - t0 < 20
 
 
 def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):

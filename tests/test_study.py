@@ -188,49 +188,6 @@ def test_killing_a_study_stops_its_workers(tmp_path, how, kill_mid_run):
     assert not list(runs.glob("long/seed*/evaluation.json"))
 
 
-def _report_sigint_handler(conn) -> None:
-    import signal
-
-    conn.send(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)
-
-
-def test_a_setting_process_starts_with_ctrl_c_ignored():
-    """A terminal's Ctrl-C reaches every process of the group; one still importing torch (before its own
-    handler is set) must not print a KeyboardInterrupt traceback: it is started with SIGINT ignored."""
-    import multiprocessing
-
-    from sslbench.study import _sigint_ignored
-
-    ctx = multiprocessing.get_context("spawn")
-    reader, writer = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_report_sigint_handler, args=(writer,))
-    with _sigint_ignored():
-        proc.start()
-    proc.join()
-    assert reader.recv() is True
-
-
-def _exit_with_code_3(conn) -> None:
-    import os
-
-    os._exit(3)
-
-
-def test_a_setting_process_that_dies_without_a_result_is_a_failure_naming_it():
-    """A setting process killed from outside (or out of memory) reports nothing: that is its item's failure."""
-    import multiprocessing
-
-    from sslbench.study import Setting, _outcome
-
-    ctx = multiprocessing.get_context("spawn")
-    reader, writer = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_exit_with_code_3, args=(writer,))
-    proc.start()
-    writer.close()
-    error = _outcome(proc, reader, Setting(name="crashy", train={"data": "syn"}), 1)
-    assert isinstance(error, RuntimeError) and "crashy seed 1" in str(error) and "exit code 3" in str(error)
-
-
 def test_a_failing_setting_lets_the_rest_of_its_wave_finish(tmp_path):
     """Two workers, one setting fails: the other's evaluation is written, then the failure is raised."""
     study = load_study(recipe(tmp_path, settings=[

@@ -13,7 +13,6 @@ Every engine has ``start(tasks)``, ``poll(timeout) -> list[outcome]``, ``running
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import multiprocessing
 import os
 import signal
@@ -21,7 +20,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from pydantic import Field
 
@@ -152,8 +151,9 @@ def _exit_with(parent) -> None:
 
 
 class LocalEngine:
-    """A standard-library process pool, one fresh process per run (``max_tasks_per_child=1``), or per pack
-    of runs for the ``packed`` engine.
+    """One fresh process per run, or per pack of runs for the ``packed`` engine, at most ``workers`` at a time
+    (:class:`~sslbench.runner.processes.UnitProcesses`: each reports through a pipe of its own, so stopping
+    one is only a signal).
 
     On Linux the processes fork from a forkserver that has imported torch once, so a run does not
     pay 1-2 s of interpreter start and imports; elsewhere (or with ``start_method='spawn'``) each run
@@ -166,17 +166,16 @@ class LocalEngine:
     """
 
     def __init__(self, opts: EngineOptions):
+        from sslbench.runner.processes import UnitProcesses
+
         method = opts.start_method
         if method == "auto":
             method = "forkserver" if sys.platform.startswith("linux") else "spawn"
         if method not in ("spawn", "forkserver"):
             raise UserError(f"start method {method!r}: use spawn or forkserver")
-        ctx = start_context(method)
-        self.workers = opts.workers
         self.pack = (opts.pack or DEFAULT_PACK) if opts.engine == "packed" else None
-        self.pool = cf.ProcessPoolExecutor(max_workers=opts.workers, mp_context=ctx, max_tasks_per_child=1,
-                                           initializer=worker_init)
-        self.futures: dict[cf.Future, list[dict]] = {}
+        self.units = UnitProcesses(start_context(method), opts.workers, initializer=worker_init, name="sslbench-run")
+        self.groups: dict[int, list[dict]] = {}  # a unit's key -> its runs' tasks
         self._previous_handlers: dict[int, Any] = {}
         self._signal: int | None = None  # the signal that interrupted the runs
 
@@ -185,30 +184,31 @@ class LocalEngine:
             self._previous_handlers = {sig: signal.signal(sig, self._interrupt)
                                        for sig in (signal.SIGTERM, signal.SIGINT)}
         for group in make_groups(tasks, self.pack):
-            fut = self.pool.submit(execute_pack, group) if self.pack else self.pool.submit(execute_run, group[0])
-            self.futures[fut] = group
+            key = len(self.groups)
+            self.groups[key] = group
+            if self.pack:
+                self.units.submit(key, execute_pack, group)
+            else:
+                self.units.submit(key, execute_run, group[0])
 
     def poll(self, timeout: float) -> list[dict]:
         self._raise_if_interrupted()
-        if not self.futures:
-            return []
-        done, _ = cf.wait(list(self.futures), timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        finished = self.units.wait(timeout)
         self._raise_if_interrupted()
         outcomes = []
-        for fut in done:
-            group = self.futures.pop(fut)
-            try:
-                outcomes += _as_list(fut.result())
-            except BaseException as exc:  # the worker process died (killed, out of memory)
-                outcomes += [_failed(task, exc) for task in group]
+        for key, result, error in finished:
+            group = self.groups.pop(key)
+            if error is None:
+                outcomes += _as_list(result)
+            else:  # the unit raised, or its process died (killed, out of memory)
+                outcomes += [_failed(task, error) for task in group]
         return outcomes
 
     def running(self) -> int:
-        busy = sorted((len(g) for f, g in self.futures.items() if f.running()), reverse=True)
-        return sum(busy[:self.workers])
+        return sum(len(self.groups[key]) for key in self.units.running())
 
     def pending(self) -> int:
-        return sum(len(g) for g in self.futures.values())
+        return sum(len(group) for group in self.groups.values())
 
     def _interrupt(self, signum: int, frame) -> None:
         """The signal handler: it only records the signal (a second one while stopping is ignored); :meth:`poll`
@@ -221,14 +221,12 @@ class LocalEngine:
             raise SystemExit(128 + self._signal)  # no traceback, no 'Aborted' from the CLI (in poll(): unwinds to close())
 
     def close(self) -> None:
-        """Shut the pool down. Runs still in flight (after a signal, or when the caller stopped polling on an
-        error of its own) are stopped rather than waited for; after a signal, say so and exit 128 + its number."""
-        for fut in self.futures:
-            fut.cancel()
+        """Runs still in flight (after a signal, or when the caller stopped polling on an error of its own) are
+        stopped rather than waited for, and queued ones dropped; after a signal, say so and exit 128 + its number."""
         stopped = self.running()
         try:
-            stop_until_done(self.futures)  # returns at once when none is in flight
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.units.stop()
+            self.groups.clear()
         finally:
             for sig, handler in self._previous_handlers.items():
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
@@ -237,17 +235,6 @@ class LocalEngine:
             print(f"interrupted: {stopped} run{'s' if stopped != 1 else ''} in flight stopped; rerun the same "
                   "command to resume", file=sys.stderr, flush=True)
             self._raise_if_interrupted()  # also when the signal came after the last poll
-
-
-def stop_until_done(futures: Iterable[cf.Future], timeout_s: float = 60.0) -> None:
-    """Stop the workers until none of ``futures`` is in flight: a pool starts a fresh worker for a queued task
-    when one exits, and a task it has queued can no longer be cancelled, so one round of :func:`stop_children`
-    is not enough (the fresh worker would run its task to the end while the pool's shutdown waits)."""
-    futures = list(futures)
-    deadline = time.monotonic() + timeout_s
-    while not all(f.done() for f in futures) and time.monotonic() < deadline:
-        stop_children()
-        time.sleep(0.1)
 
 
 def stop_children(procs: list | None = None, grace_s: float = 5.0) -> None:
