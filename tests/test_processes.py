@@ -125,3 +125,12 @@ def test_the_initializer_runs_in_the_unit_before_it(initializer, seen):
     units = UnitProcesses(CTX, workers=1, initializer=initializer)
     units.submit(0, _marked)
     assert _drain(units) == {0: (seen, None)}
+
+
+def test_units_forked_by_the_forkserver_start_with_ctrl_c_ignored_too():
+    """The local engine's forkserver (torch imported once) is started with SIGINT ignored, and so is what it forks."""
+    from sslbench.runner.engines import start_context
+
+    units = UnitProcesses(start_context("forkserver"), workers=1)
+    units.submit(0, _sigint_is_ignored)
+    assert _drain(units) == {0: (True, None)}

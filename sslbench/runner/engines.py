@@ -115,8 +115,11 @@ def start_context(method: str = "forkserver"):
     if method == "forkserver":
         from multiprocessing import forkserver
 
+        from sslbench.runner.processes import sigint_ignored
+
         ctx.set_forkserver_preload(PRELOAD)
-        forkserver.ensure_running()
+        with sigint_ignored():  # the server and the processes it forks start with Ctrl-C ignored (ours to handle)
+            forkserver.ensure_running()
         probe = ctx.Process(target=_noop)  # returns once the server has finished its imports
         probe.start()
         probe.join()

@@ -71,7 +71,7 @@ class UnitProcesses:
             reader, writer = self.ctx.Pipe(duplex=False)
             proc = self.ctx.Process(target=_unit, args=(writer, self.initializer, fn, args),
                                     name=f"{self.name}-{len(self._live)}")
-            with _sigint_ignored():  # a spawned Python keeps SIGINT ignored: a Ctrl-C while it starts is ours
+            with sigint_ignored():  # a spawned Python keeps SIGINT ignored: a Ctrl-C while it starts is ours
                 proc.start()
             writer.close()  # the child holds the only writing end: EOF once it is gone
             self._live[reader] = (proc, key)
@@ -106,7 +106,7 @@ def _unit(conn, initializer: Callable[[], None] | None, fn: Callable, args: tupl
 
 
 @contextlib.contextmanager
-def _sigint_ignored():
+def sigint_ignored():
     """SIGINT ignored while a child is started (from the main thread): a spawned Python that starts with SIGINT
     ignored keeps it so, so a Ctrl-C while its imports run reaches the parent only (no traceback in the child)."""
     if threading.current_thread() is not threading.main_thread():
