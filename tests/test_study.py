@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -186,6 +187,30 @@ def test_killing_a_study_stops_its_workers(tmp_path, how, kill_mid_run):
                                 lambda: len(list(runs.glob("long/seed*/config.json"))) >= 2, how)
     assert code != 0 and "Traceback" not in stderr, stderr
     assert not list(runs.glob("long/seed*/evaluation.json"))
+
+
+def _crash_for_bad_seed0(study_json: str, name: str, seed: int, runs: str) -> None:
+    """A setting process that dies without a result (as one killed from outside or out of memory would)."""
+    import os
+
+    from sslbench.study import Study, run_setting
+
+    if name == "bad":
+        os._exit(3)
+    study = Study.model_validate_json(study_json)
+    run_setting(study, next(s for s in study.settings if s.name == name), seed, Path(runs), progress=False)
+
+
+def test_a_setting_process_that_dies_without_a_result_is_its_failure_naming_it(tmp_path, monkeypatch):
+    import sslbench.study
+
+    monkeypatch.setattr(sslbench.study, "_setting_process", _crash_for_bad_seed0)
+    study = load_study(recipe(tmp_path, settings=[{"name": "bad", "train": {"data": "syn", "epochs": 2, "network": NET}},
+                                                  {"name": "good", "train": {"data": "syn", "epochs": 2, "network": NET}}]))
+    runs = tmp_path / "runs"
+    with pytest.raises(RuntimeError, match="study: bad seed 0: its process ended with exit code 3 without a result"):
+        run_study(study, runs, workers=2, progress=False, log=lambda m: None)
+    assert sorted(p.parts[-3] for p in runs.glob("*/seed0/evaluation.json")) == ["good"]
 
 
 def test_a_failing_setting_lets_the_rest_of_its_wave_finish(tmp_path):
