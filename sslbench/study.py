@@ -303,7 +303,9 @@ def _run_in_processes(study: Study, wave: list[tuple[Setting, int]], runs: Path,
         while units.running() or units.queued():
             for index, _, error in units.wait():
                 s, seed = wave[index]
-                errors[index] = RuntimeError(f"study: {s.name} seed {seed}: {error}") if isinstance(error, ProcessFailed) else error
+                if isinstance(error, ProcessFailed):
+                    error = RuntimeError(f"study: {s.name} seed {seed}: {error}")
+                errors[index] = error
     except BaseException:
         units.stop()
         raise

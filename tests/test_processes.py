@@ -23,6 +23,22 @@ def _fail(message: str) -> None:
     raise ValueError(message)
 
 
+class _TwoArguments(Exception):
+    """Pickles, but does not unpickle (its __init__ needs two arguments, pickle gives it args=(message,))."""
+
+    def __init__(self, a, b):
+        super().__init__(f"{a} and {b}")
+
+
+def _fail_unreadably() -> None:
+    raise _TwoArguments("x", "y")
+
+
+def _ignore_sigterm_and_sleep(seconds: float) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    time.sleep(seconds)
+
+
 class _Unpicklable(Exception):
     def __init__(self, message, handle):
         super().__init__(message)
@@ -44,12 +60,26 @@ def _sigint_is_ignored() -> bool:
     return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
 
 
-def _drain(units: UnitProcesses) -> dict:
+def _drain(units: UnitProcesses, within_s: float = 120.0) -> dict:
     done = {}
+    deadline = time.monotonic() + within_s
     while units.running() or units.queued():
-        for key, result, error in units.wait(timeout=60):
+        assert time.monotonic() < deadline, f"units {units.running()} still running after {within_s} s"
+        for key, result, error in units.wait(timeout=5):
             done[key] = (result, error)
     return done
+
+
+def _processes(units: UnitProcesses) -> list:
+    return [proc for proc, _ in units._live.values()]
+
+
+@pytest.fixture(autouse=True)
+def _ctrl_c_handled():
+    """The tests' own process handles Ctrl-C as Python does by default, even when started with it ignored."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 def test_units_run_at_most_workers_at_a_time_each_in_a_fresh_process():
@@ -68,10 +98,13 @@ def test_an_exception_comes_back_as_the_units_error_and_the_others_finish():
     units.submit("bad", _fail, "no data at /x")
     units.submit("good", _pid_after, 0.0)
     units.submit("ugly", _fail_unpicklably)
+    units.submit("unreadable", _fail_unreadably)
     done = _drain(units)
     assert isinstance(done["bad"][1], ValueError) and str(done["bad"][1]) == "no data at /x"
     assert done["good"][1] is None and isinstance(done["good"][0], int)
     assert isinstance(done["ugly"][1], RuntimeError) and "_Unpicklable: a lock inside" in str(done["ugly"][1])
+    assert isinstance(done["unreadable"][1], ProcessFailed) and "could not be read" in str(done["unreadable"][1])
+    assert "_fail" in "".join(getattr(done["bad"][1], "__notes__", []))  # the unit's traceback comes along
 
 
 def test_a_result_larger_than_a_pipe_buffer_does_not_block():
@@ -95,12 +128,21 @@ def test_stop_ends_the_units_in_flight_and_drops_the_queue():
     for k in range(3):
         units.submit(k, time.sleep, 120)
     units.wait(timeout=0.5)
-    procs = multiprocessing.active_children()
+    procs = _processes(units)
     assert len(procs) == 2
     t0 = time.monotonic()
     units.stop(grace_s=2.0)
     assert time.monotonic() - t0 < 10 and not any(p.is_alive() for p in procs)
     assert units.running() == units.queued() == [] and units.wait(timeout=0) == []
+
+
+def test_stop_kills_a_unit_that_ignores_sigterm_after_the_grace():
+    units = UnitProcesses(CTX, workers=1)
+    units.submit(0, _ignore_sigterm_and_sleep, 120)
+    units.wait(timeout=3.0)  # time to set its handler
+    (proc,) = _processes(units)
+    units.stop(grace_s=0.5)
+    assert not proc.is_alive() and proc.exitcode == -signal.SIGKILL
 
 
 def test_a_unit_starts_with_ctrl_c_ignored():
@@ -127,10 +169,13 @@ def test_the_initializer_runs_in_the_unit_before_it(initializer, seen):
     assert _drain(units) == {0: (seen, None)}
 
 
-def test_units_forked_by_the_forkserver_start_with_ctrl_c_ignored_too():
+def test_units_forked_by_the_forkserver_start_with_ctrl_c_ignored_and_may_die_alone():
     """The local engine's forkserver (torch imported once) is started with SIGINT ignored, and so is what it forks."""
     from sslbench.runner.engines import start_context
 
-    units = UnitProcesses(start_context("forkserver"), workers=1)
+    units = UnitProcesses(start_context("forkserver"), workers=2)
     units.submit(0, _sigint_is_ignored)
-    assert _drain(units) == {0: (True, None)}
+    units.submit(1, os._exit, 4)
+    done = _drain(units)
+    assert done[0] == (True, None)
+    assert isinstance(done[1][1], ProcessFailed) and "exit code 4" in str(done[1][1])

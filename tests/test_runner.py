@@ -261,6 +261,30 @@ def test_closing_the_engine_on_an_error_stops_the_run_in_flight():
     assert not proc.is_alive() and time.monotonic() - t0 < 20
 
 
+def _fake_run(task: dict) -> dict:
+    return {"run_id": task["run_id"], "name": task["name"], "status": "ok"}
+
+
+def test_a_run_whose_process_dies_is_a_failed_outcome_and_the_others_go_on():
+    """Killed or out of memory: that run is recorded as failed with the reason, the other run's outcome comes back."""
+    from sslbench.runner.engines import LocalEngine
+
+    engine = LocalEngine(EngineOptions(workers=2, threads=1, start_method="spawn"))
+    try:
+        engine.groups = {0: [{"run_id": "a", "name": "killed"}], 1: [{"run_id": "b", "name": "fine"}]}
+        engine.units.submit(0, os._exit, 9)
+        engine.units.submit(1, _fake_run, {"run_id": "b", "name": "fine"})
+        outcomes, deadline = [], time.monotonic() + 120
+        while engine.pending() and time.monotonic() < deadline:
+            outcomes += engine.poll(timeout=1.0)
+    finally:
+        engine.close()
+    by_name = {o["name"]: o for o in outcomes}
+    assert by_name["fine"]["status"] == "ok"
+    assert by_name["killed"]["status"] == "failed"
+    assert by_name["killed"]["reason"] == "ProcessFailed: its process ended with exit code 9 without a result"
+
+
 def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):
     pytest.importorskip("ray")
     recipe, local_runs, _, _ = local_grid

@@ -179,7 +179,7 @@ def test_learning_study_training_steps_rows_differ_only_in_epochs():
 
 @pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C", "SIGKILL"])
 def test_killing_a_study_stops_its_workers(tmp_path, how, kill_mid_run):
-    """Three long settings on two workers: the one the pool has queued is not started after the kill either."""
+    """Three long settings on two workers: the one still queued is not started after the kill either."""
     study = recipe(tmp_path, settings=[{"name": "long", "seeds": [0, 1, 2],
                                         "train": {"data": "syn", "epochs": 10_000, "network": NET}}])
     runs = tmp_path / "runs"

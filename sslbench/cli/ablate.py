@@ -27,7 +27,7 @@ def ablate(
     workers: int = typer.Option(None, "--workers", min=1,
                                 help="Runs at a time (default: cores / threads; 1 on CUDA; slurm: 64 array tasks)."),
     threads: int = typer.Option(1, "--threads-per-run", min=1, help="Torch/OMP/MKL threads inside each run."),
-    engine: str = typer.Option("local", "--engine", help="local (process pool, a process per run), packed (a "
+    engine: str = typer.Option("local", "--engine", help="local (a fresh process per run), packed (a "
                                "process per pack of runs trained as one batched model), ray or slurm (submitit)."),
     pack: int = typer.Option(None, "--pack", min=1, help="packed (default 16), ray, slurm: train up to N runs of the "
                              "same network shape and data together, one task per pack."),

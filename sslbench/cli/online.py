@@ -41,7 +41,7 @@ def online(
     runs_dir: Path = typer.Option(Path("runs/online"), "--runs-dir", help="Results store: one directory per run."),
     workers: int = typer.Option(None, "--workers", min=1, help="Runs at a time (default: cores / threads; 1 on CUDA)."),
     threads: int = typer.Option(1, "--threads-per-run", min=1, help="Torch/OMP/MKL threads inside each run."),
-    engine: str = typer.Option("local", "--engine", help="local (process pool), ray or slurm (submitit)."),
+    engine: str = typer.Option("local", "--engine", help="local (a fresh process per run), ray or slurm (submitit)."),
     device: str = typer.Option(None, "--device", help="Override the recipe's online.device (cpu, cuda, cuda:1)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan (runs, done, estimated time) and stop."),
     only: str = typer.Option(None, "--only", help=ONLY_HELP),

@@ -13,6 +13,7 @@ Every engine has ``start(tasks)``, ``poll(timeout) -> list[outcome]``, ``running
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import signal
@@ -26,6 +27,7 @@ from pydantic import Field
 
 from sslbench.config import StrictModel
 from sslbench.errors import UserError
+from sslbench.runner.processes import UnitProcesses, sigint_ignored
 from sslbench.runner.worker import DEFAULT_TRAIN, execute_pack, execute_run, execute_runs
 
 ENGINES = ("local", "packed", "ray", "slurm")
@@ -115,8 +117,6 @@ def start_context(method: str = "forkserver"):
     if method == "forkserver":
         from multiprocessing import forkserver
 
-        from sslbench.runner.processes import sigint_ignored
-
         ctx.set_forkserver_preload(PRELOAD)
         with sigint_ignored():  # the server and the processes it forks start with Ctrl-C ignored (ours to handle)
             forkserver.ensure_running()
@@ -169,8 +169,6 @@ class LocalEngine:
     """
 
     def __init__(self, opts: EngineOptions):
-        from sslbench.runner.processes import UnitProcesses
-
         method = opts.start_method
         if method == "auto":
             method = "forkserver" if sys.platform.startswith("linux") else "spawn"
@@ -179,6 +177,7 @@ class LocalEngine:
         self.pack = (opts.pack or DEFAULT_PACK) if opts.engine == "packed" else None
         self.units = UnitProcesses(start_context(method), opts.workers, initializer=worker_init, name="sslbench-run")
         self.groups: dict[int, list[dict]] = {}  # a unit's key -> its runs' tasks
+        self._keys = itertools.count()
         self._previous_handlers: dict[int, Any] = {}
         self._signal: int | None = None  # the signal that interrupted the runs
 
@@ -187,7 +186,7 @@ class LocalEngine:
             self._previous_handlers = {sig: signal.signal(sig, self._interrupt)
                                        for sig in (signal.SIGTERM, signal.SIGINT)}
         for group in make_groups(tasks, self.pack):
-            key = len(self.groups)
+            key = next(self._keys)
             self.groups[key] = group
             if self.pack:
                 self.units.submit(key, execute_pack, group)
@@ -238,21 +237,6 @@ class LocalEngine:
             print(f"interrupted: {stopped} run{'s' if stopped != 1 else ''} in flight stopped; rerun the same "
                   "command to resume", file=sys.stderr, flush=True)
             self._raise_if_interrupted()  # also when the signal came after the last poll
-
-
-def stop_children(procs: list | None = None, grace_s: float = 5.0) -> None:
-    """SIGTERM each of ``procs`` (default: every process this one started, such as the pool's workers) once,
-    SIGKILL those left after ``grace_s``: a run's directory keeps its last checkpoint, so the same command
-    resumes it."""
-    children = multiprocessing.active_children() if procs is None else procs
-    for proc in children:
-        proc.terminate()
-    deadline = time.monotonic() + grace_s
-    for proc in children:
-        proc.join(max(0.0, deadline - time.monotonic()))
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
 
 
 class RayEngine:

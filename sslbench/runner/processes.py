@@ -14,12 +14,19 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from multiprocessing.connection import wait
-from typing import Any, Callable
+import time
+import traceback
+from collections.abc import Callable, Hashable, Iterator
+from multiprocessing.connection import Connection, wait
+from multiprocessing.process import BaseProcess
+from typing import Any
+
+#: seconds a unit's process may take to exit after its report before it is killed
+EXIT_GRACE_S = 10.0
 
 
 class ProcessFailed(RuntimeError):
-    """A unit's process ended without sending its report."""
+    """A unit's process ended without a report that could be read."""
 
 
 class UnitProcesses:
@@ -30,72 +37,107 @@ class UnitProcesses:
 
     def __init__(self, ctx, workers: int, initializer: Callable[[], None] | None = None, name: str = "sslbench"):
         self.ctx, self.workers, self.initializer, self.name = ctx, workers, initializer, name
-        self._queued: list[tuple[Any, Callable, tuple]] = []
-        self._live: dict[Any, tuple[Any, Any]] = {}  # the result pipe's reading end -> (process, key)
+        self._queued: list[tuple[Hashable, Callable, tuple]] = []
+        self._live: dict[Hashable, tuple[BaseProcess, Connection]] = {}
 
-    def submit(self, key: Any, fn: Callable, *args: Any) -> None:
+    def submit(self, key: Hashable, fn: Callable, *args: Any) -> None:
         self._queued.append((key, fn, args))
 
-    def queued(self) -> list:
+    def queued(self) -> list[Hashable]:
         return [key for key, _, _ in self._queued]
 
-    def running(self) -> list:
-        return [key for _, key in self._live.values()]
+    def running(self) -> list[Hashable]:
+        return list(self._live)
 
-    def wait(self, timeout: float | None = None) -> list[tuple[Any, Any, BaseException | None]]:
-        """Start what the free places allow, then wait up to ``timeout`` s (None: until one finishes) and return
-        the finished units; returns at once when none is queued or in flight."""
+    def wait(self, timeout: float | None = None) -> list[tuple[Hashable, Any, BaseException | None]]:
+        """Start what the free places allow, wait up to ``timeout`` s (None: until one finishes), return the
+        finished units and start queued ones in their places; returns at once when none is queued or in flight."""
         self._start_queued()
         if not self._live:
             return []
+        # A unit is done when its pipe is readable (its report, or EOF once no process holds the writing end)
+        # or its process has ended (a process it started may still hold the writing end).
+        owner = {obj: key for key, (proc, reader) in self._live.items() for obj in (reader, proc.sentinel)}
         finished = []
-        for reader in wait(list(self._live), timeout):  # readable: a report, or EOF once the process is gone
-            proc, key = self._live.pop(reader)
+        for key in dict.fromkeys(owner[obj] for obj in wait(list(owner), timeout)):
+            proc, reader = self._live.pop(key)
             result, error = _report(proc, reader)
             finished.append((key, result, error))
+        self._start_queued()
         return finished
 
     def stop(self, grace_s: float = 5.0) -> None:
         """Drop the queue and stop the processes in flight (SIGTERM once, SIGKILL after ``grace_s``)."""
-        from sslbench.runner.engines import stop_children
-
         self._queued.clear()
         live, self._live = self._live, {}
-        stop_children([proc for proc, _ in live.values()], grace_s)
-        for reader in live:
+        stop_processes([proc for proc, _ in live.values()], grace_s)
+        for _, reader in live.values():
             reader.close()
 
     def _start_queued(self) -> None:
         while self._queued and len(self._live) < self.workers:
             key, fn, args = self._queued.pop(0)
             reader, writer = self.ctx.Pipe(duplex=False)
-            proc = self.ctx.Process(target=_unit, args=(writer, self.initializer, fn, args),
-                                    name=f"{self.name}-{len(self._live)}")
-            with sigint_ignored():  # a spawned Python keeps SIGINT ignored: a Ctrl-C while it starts is ours
-                proc.start()
-            writer.close()  # the child holds the only writing end: EOF once it is gone
-            self._live[reader] = (proc, key)
+            proc = self.ctx.Process(target=_unit, args=(writer, self.initializer, fn, args), name=f"{self.name}-{key}")
+            try:
+                with sigint_ignored():  # a spawned Python keeps SIGINT ignored: a Ctrl-C while it starts is ours
+                    proc.start()
+            except BaseException:
+                reader.close()
+                raise
+            finally:
+                writer.close()  # the child holds the only writing end: EOF once it is gone
+            self._live[key] = (proc, reader)
 
 
-def _report(proc, reader) -> tuple[Any, BaseException | None]:
+def _report(proc: BaseProcess, reader: Connection) -> tuple[Any, BaseException | None]:
+    """A finished unit's ``(result, error)``; its process is joined (killed if it does not exit in time)."""
     try:
-        return reader.recv()
+        if reader.poll():  # data, or EOF
+            return reader.recv()
+        return None, ProcessFailed(_ended(proc, "without a result"))  # ended, its pipe held open by another
     except (EOFError, OSError):  # it sent nothing: killed, out of memory, a crash in C
-        proc.join()
-        return None, ProcessFailed(f"its process ended with exit code {proc.exitcode} without a result")
+        return None, ProcessFailed(_ended(proc, "without a result"))
+    except Exception as exc:  # a report that does not unpickle here
+        return None, ProcessFailed(f"its report could not be read ({type(exc).__name__}: {exc})")
     finally:
         reader.close()
-        proc.join()
+        _join(proc, EXIT_GRACE_S)
 
 
-def _unit(conn, initializer: Callable[[], None] | None, fn: Callable, args: tuple) -> None:
-    """A unit's process: ``fn(*args)``'s result or exception goes back through ``conn``. SystemExit (SIGTERM
-    from :meth:`UnitProcesses.stop`, see :func:`sslbench.runner.engines.worker_init`) sends nothing."""
+def _ended(proc: BaseProcess, how: str) -> str:
+    _join(proc, EXIT_GRACE_S)
+    return f"its process ended with exit code {proc.exitcode} {how}"
+
+
+def _join(proc: BaseProcess, grace_s: float) -> None:
+    proc.join(grace_s)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(1.0)
+
+
+def stop_processes(procs: list[BaseProcess], grace_s: float = 5.0) -> None:
+    """SIGTERM each of ``procs`` once, SIGKILL those left after ``grace_s``: a run's directory keeps its last
+    checkpoint, so the same command resumes it."""
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        _join(proc, max(0.0, deadline - time.monotonic()))
+
+
+def _unit(conn: Connection, initializer: Callable[[], None] | None, fn: Callable, args: tuple) -> None:
+    """A unit's process: ``fn(*args)``'s result or exception (its traceback in a note) goes back through
+    ``conn``. SystemExit (SIGTERM from :meth:`UnitProcesses.stop`, see
+    :func:`sslbench.runner.engines.worker_init`) sends nothing."""
     if initializer is not None:
         initializer()
     try:
         report = (fn(*args), None)
     except Exception as exc:
+        exc.add_note(traceback.format_exc())
         report = (None, exc)
     try:
         conn.send(report)
@@ -106,9 +148,10 @@ def _unit(conn, initializer: Callable[[], None] | None, fn: Callable, args: tupl
 
 
 @contextlib.contextmanager
-def sigint_ignored():
+def sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while a child is started (from the main thread): a spawned Python that starts with SIGINT
-    ignored keeps it so, so a Ctrl-C while its imports run reaches the parent only (no traceback in the child)."""
+    ignored keeps it so until it sets its own handler, so a terminal's Ctrl-C in that window stops no child
+    half-way through its imports (with a traceback); the parent, which stops its children, ignores that one too."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

@@ -1,4 +1,4 @@
-"""What runs inside a worker process (local pool, Ray task or Slurm job): one run, start to DONE
+"""What runs inside a worker process (a local engine's run process, Ray task or Slurm job): one run, start to DONE
 (:func:`execute_run`), several in a row (:func:`execute_runs`) or a pack (:func:`execute_pack`).
 
 Takes and returns plain dicts, so every engine can ship it. Torch is imported only after the
