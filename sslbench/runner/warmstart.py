@@ -7,6 +7,12 @@ policy (``dataset.collect.policy: model:CHECKPOINT``, as the paper collects its 
 runs start from it (``train.init: CHECKPOINT``, or per block). Making it is resumable (the collection is)
 and locked (two processes: one makes it, the other is told to wait). The checkpoint's SHA-256 joins the
 runs' identity: a new warm start means new runs.
+
+With ``select:`` the warm start is the best of several pretraining seeds on validation bins: each seed's
+checkpoint (``<checkpoint dir>/candidates/seed<S>.pt``) is played greedy on bins of a scene seed other than
+the held-out one, and the one with the highest success is copied to ``checkpoint``; ``selection.json`` beside
+it records every candidate's figure. (The seed-to-seed spread of a pretraining, several points of closed-loop
+success, is larger than what the settings tried change: docs/learning.md, section 2.)
 """
 
 from __future__ import annotations
@@ -21,10 +27,19 @@ from sslbench.config import StrictModel, validate
 from sslbench.errors import UserError
 
 
+class WarmStartSelection(StrictModel):
+    seeds: list[int] = Field(..., min_length=2, description="pretraining seeds (train.seed is replaced by each)")
+    sim: dict[str, Any] = Field(default_factory=lambda: {"attempts": 600, "seed": 777},
+                                description="sslbench.sim.evaluate.SimEvalConfig of the validation bins (never the "
+                                            "held-out scene seed)")
+
+
 class PretrainSpec(StrictModel):
     checkpoint: str = Field(..., description="the warm-start checkpoint; made when missing")
     collect: dict[str, Any] | None = Field(None, description="sslbench.sim.CollectConfig of the offline data (with out)")
     train: dict[str, Any] = Field(default_factory=dict, description="sslbench.train.pretrain.PretrainConfig without data/out")
+    select: WarmStartSelection | None = Field(None, description="keep the best of several pretraining seeds on "
+                                                                "validation bins")
 
 
 def check_spec(spec: PretrainSpec, where: str) -> None:
@@ -41,6 +56,19 @@ def check_spec(spec: PretrainSpec, where: str) -> None:
     from sslbench.train.pretrain import PretrainConfig
 
     validate(PretrainConfig, {**spec.train, "data": "-", "out": "-"}, where=f"{where} pretrain.train")
+    if spec.select is not None:
+        validation_config(spec.select, where)
+
+
+def validation_config(select: WarmStartSelection, where: str = "recipe"):
+    """The SimEvalConfig of the validation bins; the held-out scene seed is refused (it scores the result)."""
+    from sslbench.sim.evaluate import HELD_OUT_SEED, SimEvalConfig
+
+    cfg = validate(SimEvalConfig, select.sim, where=f"{where} pretrain.select.sim")
+    if cfg.seed == HELD_OUT_SEED:
+        raise UserError(f"{where}: pretrain.select.sim.seed {HELD_OUT_SEED} is the held-out scene seed that scores "
+                        "the warm start; validate on another")
+    return cfg
 
 
 def checkpoint_path(spec: PretrainSpec) -> Path:
@@ -77,9 +105,45 @@ def prepare_checkpoint(spec: PretrainSpec, progress: bool = True, log: Callable 
 
                 log(f"warm start: collecting {ccfg.attempts} offline attempts into {ccfg.out}")
                 collect(ccfg, progress=progress)
-                log(f"warm start: pretraining {pcfg.epochs} epochs -> {ckpt}")
-                pretrain(pcfg, progress=progress)
+                if spec.select is None:
+                    log(f"warm start: pretraining {pcfg.epochs} epochs -> {ckpt}")
+                    pretrain(pcfg, progress=progress)
+                else:
+                    select_best(spec.select, pcfg, ckpt, progress, log)
     return file_sha256(ckpt)
+
+
+def select_best(select: WarmStartSelection, pcfg, ckpt: Path, progress: bool, log: Callable) -> dict:
+    """Pretrain each of ``select.seeds`` (resumable: a candidate made is kept), play each greedy on the
+    validation bins, copy the best (the lowest seed among equals) to ``ckpt``; returns the selection record."""
+    import shutil
+
+    from sslbench.atomic import write_json
+    from sslbench.train.checkpoint_eval import evaluate_in_sim, load
+    from sslbench.train.pretrain import pretrain
+
+    vcfg = validation_config(select)
+    folder = ckpt.parent / "candidates"
+    folder.mkdir(parents=True, exist_ok=True)
+    rates: dict[int, float] = {}
+    for seed in select.seeds:
+        cand = folder / f"seed{seed}.pt"
+        if not cand.exists():
+            log(f"warm start: pretraining seed {seed}, {pcfg.epochs} epochs -> {cand}")
+            pretrain(pcfg.model_copy(update={"seed": seed, "out": str(cand)}), progress=progress)
+        net, info = load(cand, "cpu")
+        rates[seed] = evaluate_in_sim(net, info, vcfg, cache_dir=folder / "baselines")["success_rate"]
+        log(f"warm start: seed {seed} succeeds on {rates[seed]:.1%} of {vcfg.attempts} validation attempts "
+            f"(scene seed {vcfg.seed})")
+    best = max(select.seeds, key=lambda s: (rates[s], -s))
+    record = {"chosen_seed": best, "validation": {"scene_seed": vcfg.seed, "attempts": vcfg.attempts},
+              "success_rate": {str(s): rates[s] for s in select.seeds}}
+    write_json(ckpt.parent / "selection.json", record)
+    tmp = ckpt.with_name(ckpt.name + ".tmp")
+    shutil.copyfile(folder / f"seed{best}.pt", tmp)
+    tmp.replace(ckpt)
+    log(f"warm start: seed {best} kept -> {ckpt}")
+    return record
 
 
 def file_sha256(path: Path) -> str:
