@@ -15,9 +15,9 @@
 # "SR - WS" column and finding T2-learn compare every variant's windows with it. Every run's final policy is then
 # played greedy on 600 held-out attempts (evaluation.sim, as `sslbench evaluate RUN --sim --attempts 600`); the
 # control's figure there is the warm start's.
-description: "Table II (quick): online learning in simulation, 64x64, 80 bins of 10-12 objects, 3 steps per attempt, 2 seeds, from the shared warm start, beside the warm start acting alone"
-pretrain:                       # the shared warm start (identical in quick, table1 and online recipes)
-  checkpoint: runs/warm-start-64/pretrain.pt
+description: "Table II (quick): online learning in simulation, 64x64, 80 bins of 10-12 objects, 3 steps per attempt, 2 seeds, from a warm start chosen among 3 pretraining seeds, beside the warm start acting alone"
+pretrain:                       # the shared warm start's data and settings, the best of 3 pretraining seeds on validation bins
+  checkpoint: runs/warm-start-64-best3/pretrain.pt
   collect:                      # sslbench.sim.CollectConfig: offline 4-object scenes with ground truth
     out: runs/warm-start-64/offline
     logs: runs/warm-start-64/offline-logs
@@ -35,6 +35,9 @@ pretrain:                       # the shared warm start (identical in quick, tab
     network: {widths: [16, 32, 64], embed_dim: 32, head_hidden: 32, state_skip: true}
     optim: {lr: 1.0e-3}
     augment: {dihedral: true, colour: true}   # the bin's flips and transpose, RGB channel order (docs/learning.md)
+  select:                       # seeds 0-2 (seed 0 is the shared warm start), each greedy on 600 attempts of online
+    seeds: [0, 1, 2]            # bins of scene seed 777 (not the held-out 4242); the best is kept (docs/learning.md,
+    sim: {attempts: 600, seed: 777}   # section 2: these bins rank pretraining seeds as the held-out ones do)
 online:                         # sslbench.online.OnlineConfig: the defaults of every run
   bins: 80
   max_attempts_per_bin: 15      # an episode ends when the bin is clear or after 15 attempts

@@ -186,7 +186,10 @@ def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change
     if study != "online-steps-pilots":
         assert online.online["optim"].pop("anchor_weight") == 10.0  # the recipe before its anchor
     other = load_online_recipe(ROOT / "docs" / "studies" / f"{study}.yaml")
-    assert other.pretrain == online.pretrain and other.online == online.online
+    # run from the shared warm start, before the recipe chose its own among pretraining seeds
+    shared = online.pretrain.model_copy(update={"checkpoint": "runs/warm-start-64/pretrain.pt", "select": None})
+    assert other.pretrain == shared and other.online == online.online
+    online = online.model_copy(update={"pretrain": shared})
     runs, specs, _ = plan_online(other, study, tmp_path, "fp")
     reference = base_config(online).model_dump()
     blocks = _blocks(reference)[study]

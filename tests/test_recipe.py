@@ -73,10 +73,13 @@ def test_quick_recipe_is_the_findings_cells_from_the_shared_warm_start():
     assert recipe.dataset.collect["policy"] == f"model:{recipe.pretrain.checkpoint}"
     cfg = base_config(recipe)
     assert cfg.init == recipe.pretrain.checkpoint and cfg.evaluation.sim is not None
-    # one warm start: the same spec wherever a recipe names its checkpoint
-    for other in ("table1.yaml", "online.yaml"):
-        spec = yaml.safe_load((RECIPES / other).read_text())["pretrain"]
-        assert spec == yaml.safe_load((RECIPES / "quick.yaml").read_text())["pretrain"], other
+    # one warm start for the offline recipes; the online recipe's is the best of its seeds, from the same data and settings
+    shared = yaml.safe_load((RECIPES / "quick.yaml").read_text())["pretrain"]
+    assert yaml.safe_load((RECIPES / "table1.yaml").read_text())["pretrain"] == shared
+    online = yaml.safe_load((RECIPES / "online.yaml").read_text())["pretrain"]
+    assert online["collect"] == shared["collect"] and online["train"] == shared["train"]
+    assert online["checkpoint"] != shared["checkpoint"] and online["select"]["seeds"][0] == shared["train"]["seed"]
+    assert online["select"]["sim"]["seed"] != 4242
     table1 = load_recipe(RECIPES / "table1.yaml")
     assert table1.dataset == recipe.dataset and table1.train == recipe.train
 
