@@ -1,7 +1,8 @@
 # Table II / Fig. 3 left (online learning) in the simulated cell, sized for a 2-core laptop (<= 60 min from
 # nothing, the warm start included): 64x64 heightmaps of online bins (10-12 everyday objects), 80 bins per run
-# (~1,150 attempts: the length of the paper's Fig. 3 and of online_paper.yaml), 4 variants x 2 seeds = 8 runs and 2 control runs, from the warm start that recipes/quick.yaml and
-# recipes/table1.yaml share.
+# (~1,150 attempts: the length of the paper's Fig. 3 and of online_paper.yaml), 4 variants x 2 seeds = 8 runs and 2 control runs, from a warm start of
+# its own: pretrained on the data and with the settings of the one recipes/quick.yaml and recipes/table1.yaml share,
+# with pretraining seeds 0-2, and the best of them on online validation bins kept (pretrain.select below).
 #   sslbench online --recipe recipes/online.yaml --runs-dir runs/online --workers 2 --report reports/online
 # Why these settings (docs/learning.md): at 32x32 and with the paper's lr 1e-5 on both heads, the earlier
 # recipe's success fell in every run (the sparse actor loss moved the actor off the seal cone); here the actor
