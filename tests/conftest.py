@@ -85,8 +85,8 @@ def _kill_mid_run(tmp_path, args: list[str], started, how: str) -> tuple[int, st
                 os.killpg(proc.pid, signal.SIGINT)
             else:
                 os.kill(proc.pid, getattr(signal, how))
-            # the command's own exit: generous, since a loaded machine (two suites on 2 cores) took > 15 s;
-            # a hang still fails here, and what the test checks is that nothing is left running
+            # the command's own exit, a few seconds (the bound is generous for a loaded machine): a command that
+            # does not stop still fails here, and what the test checks is that nothing is left running
             proc.wait(timeout=60)
             deadline = time.monotonic() + 10
             while _alive(pids) and time.monotonic() < deadline:
