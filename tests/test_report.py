@@ -245,6 +245,20 @@ def test_recipe_seeds_and_hash(tmp_path, monkeypatch):
     assert not any(c.n_note for row in rep2.table("table1").rows for c in row)  # no recipe: 2 seeds expected
 
 
+def test_online_recipe_seeds_are_the_grids_not_the_warm_starts(tmp_path):
+    """An online recipe is read as plain YAML: the seeds a cell expects are its grid's, not the pretraining
+    seeds its warm start is chosen among (``pretrain.select.seeds``), which the recipe names first."""
+    from sslbench.report.runs import read_recipe
+
+    recipe = tmp_path / "online.yaml"
+    recipe.write_text("description: t\npretrain:\n  checkpoint: ws.pt\n  train: {seed: 0}\n"
+                      "  select: {seeds: [0, 1, 2]}\nonline: {bins: 2}\n"
+                      "grid:\n  axes: {seed: [0, 1]}\n  blocks: [{name: a, axes: {variant: ['on']}}]\n")
+    assert read_recipe(recipe).seeds == 2
+    recipe.write_text("pretrain:\n  select: {seeds: [0, 1, 2]}\nonline: {bins: 2}\n")
+    assert read_recipe(recipe).seeds is None  # no grid seeds: the report falls back to the runs found
+
+
 def test_user_errors_write_nothing(tmp_path):
     out = tmp_path / "out"
     with pytest.raises(UserError, match="does not exist"):

@@ -270,8 +270,14 @@ class RecipeInfo:
 
 
 def _find_seeds(obj: Any) -> int | None:
-    """The number of seeds a plain-YAML recipe names (a ``seed``/``seeds`` list, or ``seeds: N``)."""
+    """The number of seeds a plain-YAML recipe names per cell (a ``seed``/``seeds`` list, or ``seeds: N``).
+
+    Its ``grid`` is read first, and a ``pretrain`` section not at all: the seeds there are the warm start's
+    (``pretrain.select.seeds``: the candidates it is chosen among), not the cells'."""
     if isinstance(obj, dict):
+        obj = {k: v for k, v in obj.items() if k != "pretrain"}
+        if "grid" in obj:
+            obj = {"grid": obj.pop("grid"), **obj}
         for k, v in obj.items():
             if k in ("seed", "seeds"):
                 if isinstance(v, list) and v:
