@@ -68,6 +68,16 @@ def _recipe(tmp_path) -> dict:
     return yaml.safe_load((ROOT / "recipes" / "online.yaml").read_text())
 
 
+def _shrink(data: dict) -> None:
+    """The shipped recipe at a test's size: a tiny warm start, chosen on 3 validation attempts (the recipe's 600
+    took over 2 min of a test's time), and 2 bins of 2 attempts per run."""
+    data["pretrain"]["collect"].update(attempts=4, workers=1, resolution=16)
+    data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
+    data["pretrain"]["select"]["sim"].update(attempts=3, objects="4-5")
+    data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
+    data["online"]["sim"].update(objects="4-5", resolution=16)
+
+
 def _block(data: dict, name: str) -> dict:
     return next(b for b in data["grid"]["blocks"] if b["name"] == name)
 
@@ -103,10 +113,7 @@ def test_online_command_end_to_end_resumes_and_reports(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     data = _recipe(tmp_path)
-    data["pretrain"]["collect"].update(attempts=4, workers=1, resolution=16)
-    data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
-    data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
-    data["online"]["sim"].update(objects="4-5", resolution=16)
+    _shrink(data)
     del data["online"]["evaluation"]  # measured by test_control_runs_and_the_final_evaluation_reach_table_ii
     recipe = _write(tmp_path, data)
     runner = CliRunner()
@@ -213,10 +220,7 @@ def test_control_runs_and_the_final_evaluation_reach_table_ii(tmp_path, monkeypa
 
     monkeypatch.chdir(tmp_path)
     data = _recipe(tmp_path)
-    data["pretrain"]["collect"].update(attempts=4, workers=1, resolution=16)
-    data["pretrain"]["train"].update(epochs=1, network={"widths": [4, 8], "embed_dim": 8, "head_hidden": 8})
-    data["online"].update(bins=2, max_attempts_per_bin=2, train_steps_per_attempt=1, replay_capacity=4)
-    data["online"]["sim"].update(objects="4-5", resolution=16)
+    _shrink(data)
     data["online"]["evaluation"]["sim"].update(attempts=3, objects="4-5")
     recipe = _write(tmp_path, data)
     runner = CliRunner()
