@@ -438,7 +438,7 @@ BAD = [  # (command, what the one line must name)
     ("dataset synthetic {root}/s --resolution 100000 --episodes 1 --attempts 1", "--resolution 100000"),
     ("dataset synthetic {root}/s --noise -1 --episodes 1 --attempts 1 --resolution 8", "--noise -1"),
     ("dataset synthetic {root}/s --episodes 0", "--episodes"),
-    ("dataset info {ds} --bogus", "No such option: --bogus"),
+    ("dataset info {ds} --bogus", ("No such option", "--bogus")),  # click words it "No such option '--bogus'."
     ("ingest {root}/random.bin --out {root}/i", "not an MCAP file"),
     ("ingest {root}/random.bin --out {root}/i --resolution 100000", "--resolution 100000"),
     ("ingest {root}/missing.mcap --out {root}/i", "missing.mcap"),
@@ -469,7 +469,7 @@ def table_files(tmp_path_factory):
     return _files(tmp_path_factory.mktemp("table"))
 
 
-@pytest.mark.parametrize("command,expected", BAD, ids=[c.split()[0] + ":" + e[:24] for c, e in BAD])
+@pytest.mark.parametrize("command,expected", BAD, ids=[c.split()[0] + ":" + (e if isinstance(e, str) else " ".join(e))[:24] for c, e in BAD])
 def test_every_command_refuses_bad_input_in_one_line_and_writes_nothing(table_files, cli, command, expected):
     root = table_files["root"]
     args = command.format(**{k: str(v) for k, v in table_files.items()}).split()
@@ -478,7 +478,7 @@ def test_every_command_refuses_bad_input_in_one_line_and_writes_nothing(table_fi
     assert code == 2, (command, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, (command, err)
-    assert expected in lines[0], (command, lines[0])
+    assert all(part in lines[0] for part in ((expected,) if isinstance(expected, str) else expected)), (command, lines[0])
     assert _listing(root) == before, (command, _listing(root) ^ before)
 
 
