@@ -3,8 +3,8 @@ host-device synchronization inside the step").
 
 On CPU a sync cannot be observed directly, so the CPU tests forbid what would sync on CUDA: every
 tensor -> Python conversion (``item``, ``tolist``, ``bool``/``float``/``int``, ``cpu``, ``numpy``),
-every tensor built from host data (``torch.tensor``/``as_tensor``, ``t[i] = 3.0``; on CUDA a
-blocking host-to-device copy), and the ops whose CUDA kernels read a value back to size their
+every tensor built from host data (``torch.tensor``/``as_tensor``, and ``t[i] = 3.0`` where torch runs it
+as a copy from a host tensor, as 2.13 does; on CUDA a blocking host-to-device copy), and the ops whose CUDA kernels read a value back to size their
 output (``bincount``, ``nonzero``, ``unique``, ``masked_select``, boolean-mask indexing,
 ``repeat_interleave`` with tensor repeats). They are caught twice: at the Python level by
 monkeypatching, and at the ATen level by a ``TorchDispatchMode`` that sees the ops torch itself runs
@@ -94,12 +94,29 @@ def test_the_guard_catches_syncs(monkeypatch):
         lambda: t.sum().item(), lambda: bool(t.sum() > 0), lambda: float(t[0]), lambda: t.tolist(),
         lambda: torch.tensor([1.0, 2.0]), lambda: t[t > 0.5], lambda: torch.bincount((t * 3).long()),
         lambda: t.nonzero(), lambda: t.unique(), lambda: t.masked_select(t > 0.5),
-        lambda: t.new_zeros(3).__setitem__(0, 2.0),
         lambda: torch.repeat_interleave(t, torch.ones(4, dtype=torch.long)),
     ]
+    if "lift_fresh" in _aten_ops(lambda: t.new_zeros(3).__setitem__(0, 2.0)):
+        # t[i] = number copies a tensor made from the host number on torch 2.13; torch 2.16 runs it as
+        # fill_ with the number as a kernel argument, which reads nothing back and takes no host data
+        attempts.append(lambda: t.new_zeros(3).__setitem__(0, 2.0))
     for attempt in attempts:
         with no_host_sync(monkeypatch), pytest.raises(AssertionError):
             attempt()
+
+
+def _aten_ops(fn) -> set[str]:
+    """The names of the ATen ops that ``fn`` runs."""
+    seen: set[str] = set()
+
+    class Trace(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            seen.add(func.overloadpacket.__name__)
+            return func(*args, **(kwargs or {}))
+
+    with Trace():
+        fn()
+    return seen
 
 
 def test_weak_strong_warp_map_make_no_host_sync(monkeypatch):
