@@ -1,0 +1,59 @@
+"""What recipes/online.yaml would report at N bins instead of its 80, read off a finished run of it.
+
+The first N bins of an online run do not depend on how many bins follow (no schedule reads the total), so an
+80-bin run's metrics.jsonl holds the windows of every shorter run on the same seeds. For N = 40, 45, ..., 80:
+the estimated budget (SELECTION_MIN, the warm start's selection from nothing as measured on 2026-12-24, plus
+half the runs' compute to bin N: the loop's wall time there and each run's own overhead, held-out evaluation
+and ingest, from run.json), ON's last 15-bin window and the control's on the same bins, ON's lowest trailing
+window after the first 100 attempts, its BCR, and the SSL variants' gain over the control.
+
+    python docs/studies/online-bins-cut.py [RUNS_DIR]      (default runs/online)
+"""
+import glob
+import json
+import sys
+
+SELECTION_MIN = 18.0
+WINDOW = 15
+
+
+def load(runs_dir: str) -> dict:
+    runs = {}
+    for d in sorted(glob.glob(f"{runs_dir}/online-*")):
+        metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+        overhead = json.load(open(f"{d}/run.json"))["compute_time_s"] - metrics[-1]["wall_time_s"]
+        runs[d.rsplit("/", 1)[-1].rsplit("-", 1)[0].removeprefix("online-")] = (metrics, overhead)
+    return runs
+
+
+def window(metrics: list, n: int) -> tuple[float, float]:
+    """SR and BCR (%) over bins n-15 .. n-1."""
+    bins = metrics[n - WINDOW:n]
+    sr = 100 * sum(b["bin_successes"] for b in bins) / sum(b["bin_attempts"] for b in bins)
+    return sr, 100 * sum(b["bin_cleared"] for b in bins) / WINDOW
+
+
+def lowest(metrics: list, n: int) -> float:
+    return min(100 * b["trailing_success_rate"] for b in metrics[:n] if b["step"] > 100)
+
+
+def main(runs_dir: str) -> None:
+    runs = load(runs_dir)
+    seeds = sorted({k[-1] for k in runs if k.startswith("on-seed")})
+    print("bins  budget | " + " | ".join(f"ON seed {s}: SR  control  gain  lowest  BCR" for s in seeds)
+          + " | SSL gain: mean (lowest)")
+    for n in range(40, len(runs[f"on-seed{seeds[0]}"][0]) + 1, 5):
+        budget = SELECTION_MIN + sum(m[n - 1]["wall_time_s"] + over for m, over in runs.values()) / 2 / 60
+        row = f"{n:4d} {budget:5.1f} min |"
+        for s in seeds:
+            on, control = runs[f"on-seed{s}"][0], runs[f"control-on-seed{s}"][0]
+            (sr, bcr), (c, _) = window(on, n), window(control, n)
+            row += f" {sr:13.1f} {c:8.1f} {sr - c:+5.1f} {lowest(on, n):7.1f} {bcr:4.1f} |"
+        gains = [window(m, n)[0] - window(runs[f"control-on-seed{k[-1]}"][0], n)[0]
+                 for k, (m, _) in runs.items() if not k.startswith(("on-", "control-"))]
+        row += f" {sum(gains) / len(gains):+5.1f} ({min(gains):+5.1f})" if gains else ""
+        print(row)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "runs/online")
