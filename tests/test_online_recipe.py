@@ -259,3 +259,36 @@ def test_evaluation_is_left_out_of_the_dump_while_it_measures_nothing():
     assert measured.model_dump()["evaluation"]["sim"]["attempts"] == 50
     assert OnlineConfig.model_validate(measured.model_dump()) == measured  # the dump reads back
     assert OnlineConfig.model_validate(plain.model_dump()) == plain
+
+
+def test_the_bins_cut_reads_shorter_runs_off_a_finished_one(tmp_path, capsys):
+    """docs/studies/online-bins-cut.py: the window at N bins is bins N-15 .. N-1 of the run, the gain is ON's
+    minus the control's on those bins, the budget adds the selection to half the runs' compute to bin N."""
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("cut", ROOT / "docs" / "studies" / "online-bins-cut.py")
+    cut = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cut)
+
+    def run(name, successes, seconds_per_bin, overhead):
+        d = tmp_path / f"online-{name}-0123456789"
+        d.mkdir()
+        lines = [{"step": 10 * (i + 1), "bin_successes": s, "bin_attempts": 10, "bin_cleared": s == 10,
+                  "trailing_success_rate": s / 10, "wall_time_s": seconds_per_bin * (i + 1)}
+                 for i, s in enumerate(successes)]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        (d / "run.json").write_text(json.dumps({"compute_time_s": lines[-1]["wall_time_s"] + overhead}))
+
+    run("on-seed0", [5] * 30 + [8] * 10 + [10] * 5, 6.0, 60.0)
+    run("control-on-seed0", [5] * 45, 1.0, 60.0)
+    runs = cut.load(str(tmp_path))
+    assert set(runs) == {"on-seed0", "control-on-seed0"} and runs["on-seed0"][1] == 60.0
+    assert cut.window(runs["on-seed0"][0], 40) == (100 * (5 * 5 + 8 * 10) / 150, 0.0)
+    assert cut.window(runs["on-seed0"][0], 45) == (100 * (8 * 10 + 10 * 5) / 150, 100 * 5 / 15)
+    assert cut.lowest(runs["on-seed0"][0], 45) == 50.0  # after the first 100 attempts
+    cut.main(str(tmp_path))
+    rows = capsys.readouterr().out.splitlines()[1:]
+    assert [r.split()[0] for r in rows] == ["40", "45"]
+    budget = cut.SELECTION_MIN + (6.0 * 40 + 60 + 1.0 * 40 + 60) / 2 / 60
+    assert rows[0].split()[1] == f"{budget:.1f}" and f"{100 * 105 / 150 - 50:+.1f}" in rows[0]
