@@ -59,6 +59,8 @@ def progress(*columns: "str | ProgressColumn", enabled: bool = True, transient: 
     cols = columns or ("{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     cols = [TextColumn(c) if isinstance(c, str) else c for c in cols]
     # only a terminal gets a bar: a log file or a pipe would get a frozen copy of it (and an error line
-    # after it would no longer be the one line on stderr)
-    return Progress(*cols, console=results(stderr=True), disable=not enabled or not _is_tty(sys.stderr),
-                    transient=transient)
+    # after it would no longer be the one line on stderr). A Progress that draws nothing gets a quiet
+    # console: before rich 15 it still wrote a blank line to stderr when it stopped.
+    disabled = not enabled or not _is_tty(sys.stderr)
+    console = Console(stderr=True, quiet=True) if disabled else results(stderr=True)
+    return Progress(*cols, console=console, disable=disabled, transient=transient)

@@ -92,6 +92,7 @@ def _block(data: dict, name: str) -> dict:
     (lambda d: _block(d, "on").update(train={"optim": {"lrr": 1}}), "grid block 'on'.*lrr"),
     (lambda d: _block(d, "on").update(train={"init": "x.pt"}), "init is set from pretrain.checkpoint"),
     (lambda d: d["online"]["evaluation"]["sim"].update(atempts=5), "did you mean 'evaluation.sim.attempts'"),
+    (lambda d: d["pretrain"]["select"].update(seeds=[0, 1, 1]), "pretrain.select.seeds.*names seed 1 more than once"),
 ])
 def test_recipe_errors_are_one_line(tmp_path, edit, message):
     from sslbench.errors import UserError

@@ -18,7 +18,7 @@ def test_results_do_not_wrap_and_progress_draws_on_stderr(capsys, monkeypatch):
         bar.advance(bar.add_task("counting", total=2), 2)
     out = capsys.readouterr()
     assert out.out == f"dropped {long}\n"  # one line, no markup codes
-    assert "counting" not in out.err and "counting" not in out.out
+    assert out.err == "" and "counting" not in out.out  # not even a blank line (rich < 15 wrote one)
     monkeypatch.setattr(prog, "_is_tty", lambda stream: stream is sys.stderr)  # a terminal on stderr only
     with progress("{task.description}") as bar:
         bar.advance(bar.add_task("counting", total=2), 2)

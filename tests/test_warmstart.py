@@ -68,6 +68,7 @@ def test_selection_plays_the_candidates_in_the_simulator(offline, tmp_path):
     ({"seeds": [0]}, "seeds"),
     ({"seeds": [0, 1], "sim": {"atempts": 10}}, "atempts"),
     ({"seeds": [0, 1], "best_of": 2}, "best_of"),
+    ({"seeds": [0, 1, 0, 2, 2]}, "names seed 0, 2 more than once"),
 ])
 def test_a_bad_selection_is_a_one_line_error_naming_it(select, message):
     with pytest.raises((UserError, ValueError), match=message):

@@ -163,7 +163,8 @@ def plan_online(recipe: OnlineRecipe, recipe_path: str | Path, runs_dir: str | P
 def relative_cost(cfg: OnlineConfig) -> float:
     """A run's rough cost in simulated grasps, for ordering only: each attempt one grasp plus its training
     steps, an ON step about a grasp's time and an SSL step (two views, pseudo-labels) about twice that
-    (docs/learning.md section 4 measured ~0.07 s a grasp, ~0.08 s an ON step, ~0.16 s an SSL step)."""
+    (at 64x64 on one core, 2026-12-24: ~0.07-0.12 s a grasp, ~0.10-0.15 s an ON step, ~0.19-0.27 s a FixMatch
+    step; docs/learning.md, "The budget")."""
     step = 1.0 if cfg.ssl.variant == "on" else 2.0
     return cfg.bins * cfg.max_attempts_per_bin * (1.0 + step * cfg.train_steps_per_attempt)
 

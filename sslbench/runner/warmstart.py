@@ -21,7 +21,7 @@ import hashlib
 from pathlib import Path
 from typing import Any, Callable
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from sslbench.config import StrictModel, validate
 from sslbench.errors import UserError
@@ -32,6 +32,14 @@ class WarmStartSelection(StrictModel):
     sim: dict[str, Any] = Field(default_factory=lambda: {"attempts": 600, "seed": 777},
                                 description="sslbench.sim.evaluate.SimEvalConfig of the validation bins (never the "
                                             "held-out scene seed)")
+
+    @field_validator("seeds")
+    @classmethod
+    def _distinct(cls, seeds: list[int]) -> list[int]:
+        repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+        if repeated:
+            raise ValueError(f"names seed {', '.join(map(str, repeated))} more than once")
+        return seeds
 
 
 class PretrainSpec(StrictModel):

@@ -9,7 +9,8 @@ Read top to bottom:
    strong view s_hat = Omega(s) (Eq. 2);
 3. joint losses L = L^l + w_u * L^u (+ w_a * L^a, the optional warm-start anchor); the critic loss
    updates the encoder and critic head, the actor loss the actor head (its Q term does not move the
-   critic); optional alpha tuning; EMA update.
+   critic); optional alpha tuning; EMA update. At an actor learning rate of 0 the actor's backward pass and
+   step are skipped (Adam would leave it as it is; the critic's update is the same to the bit).
 
 Choices (where the paper leaves room):
 - The encoder is shared; it is trained by the critic losses. The actor head sees the embedding detached, and
@@ -293,13 +294,17 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     w_u = cfg.ssl.unlabeled_weight
     critic_loss = critic_l + w_u * critic_u + cfg.optim.anchor_weight * critic_a
     actor_loss = actor_l + w_u * actor_u
+    # at an actor learning rate of 0 (optim.actor_lr) Adam would leave the actor as it is: skip its pass
+    train_actor = learner.actor_opt.param_groups[0]["lr"] > 0
     learner.critic_opt.zero_grad(set_to_none=True)
-    learner.actor_opt.zero_grad(set_to_none=True)
-    # the two losses share the strong view's critic forward: keep the graph for the second backward
-    actor_loss.backward(inputs=net.actor_parameters(), retain_graph=use_ssl)
+    if train_actor:
+        learner.actor_opt.zero_grad(set_to_none=True)
+        # the two losses share the strong view's critic forward: keep the graph for the second backward
+        actor_loss.backward(inputs=net.actor_parameters(), retain_graph=use_ssl)
     critic_loss.backward(inputs=net.critic_parameters())
     learner.critic_opt.step()
-    learner.actor_opt.step()
+    if train_actor:
+        learner.actor_opt.step()
     if learner.alpha_opt is not None:
         learner.alpha_opt.zero_grad(set_to_none=True)
         losses.alpha_loss(learner.log_alpha, logp_l, learner.target_entropy, lab_weight).backward()
