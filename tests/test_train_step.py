@@ -287,3 +287,25 @@ def test_anchor_loss_moves_the_critic_only():
     assert all(p.grad is None for p in net.actor_parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.critic_parameters())
     assert all(p.grad is None for p in learner.anchor.parameters())
+
+
+@pytest.mark.parametrize("variant", ["on", "fixmatch"])
+def test_a_frozen_actor_skips_its_pass_and_the_critic_update_is_the_same(variant):
+    """At actor_lr 0 the actor's backward pass and step are skipped: the actor stays as it was, its optimizer
+    holds no state, and the critic's update is the same to the bit as with the actor's pass run (a learning
+    rate too small to move anything)."""
+    def learner(actor_lr):
+        cfg = TrainConfig(data="unused", network=NET, ssl={"variant": variant, "tau": 0.5},
+                          optim={"lr": 3e-3, "actor_lr": actor_lr},
+                          augment={"weak_shift_px": 1.0, "strong_shift_px": 3.0})
+        torch.manual_seed(0)
+        return Learner.create(cfg, ConvSAC(cfg.network), (16, 16), num_samples=8)
+
+    frozen, moving = learner(0.0), learner(1e-30)
+    actor_before = [p.detach().clone() for p in frozen.net.actor_parameters()]
+    stats = [train_step(one, batch(), torch.Generator().manual_seed(5)) for one in (frozen, moving)]
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, frozen.net.actor_parameters()))
+    assert frozen.actor_opt.state_dict()["state"] == {} and moving.actor_opt.state_dict()["state"] != {}
+    assert all(torch.equal(a, b) for a, b in zip(frozen.net.critic_parameters(), moving.net.critic_parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(params(frozen.net), params(learner(0.0).net)))  # it learned
+    assert all(torch.equal(stats[0][k], stats[1][k]) for k in stats[0])
