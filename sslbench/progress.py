@@ -60,7 +60,7 @@ def progress(*columns: "str | ProgressColumn", enabled: bool = True, transient: 
     cols = [TextColumn(c) if isinstance(c, str) else c for c in cols]
     # only a terminal gets a bar: a log file or a pipe would get a frozen copy of it (and an error line
     # after it would no longer be the one line on stderr). A Progress that draws nothing gets a quiet
-    # console: before rich 15 it still wrote a blank line to stderr when it stopped.
+    # console: before rich 14.3 it still wrote a blank line when it stopped.
     disabled = not enabled or not _is_tty(sys.stderr)
     console = Console(stderr=True, quiet=True) if disabled else results(stderr=True)
     return Progress(*cols, console=console, disable=disabled, transient=transient)

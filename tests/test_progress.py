@@ -54,3 +54,39 @@ def test_stream_without_isatty_counts_as_a_pipe():
     from sslbench.progress import _is_tty
 
     assert not _is_tty(io.StringIO()) and not _is_tty(object())
+
+
+def test_training_bars_stay_off_a_pipe(tmp_path, capsys):
+    """train, a pack and pretrain asked for a bar (``progress=True``) draw it through :func:`progress`: with
+    stdout and stderr not terminals nothing of it is written (rich's own console would print the bar's last
+    frame on stdout, and before rich 14.3 a disabled bar still wrote a blank line)."""
+    from sslbench.dataset import make_split, make_synthetic_dataset
+    from sslbench.train.config import TrainConfig
+    from sslbench.train.loop import train
+    from sslbench.train.packed import train_pack
+    from sslbench.train.pretrain import PretrainConfig, pretrain
+
+    data = tmp_path / "ds"
+    make_synthetic_dataset(data, episodes=4, attempts_per_episode=4, resolution=16, seed=0, with_gt=True)
+    make_split(data, train=8, eval=4, seed=0, negatives_per_image=1)
+    net = {"widths": [4, 8], "embed_dim": 8, "head_hidden": 8}
+    cfg = TrainConfig.model_validate({"data": str(data), "epochs": 1, "seed": 0, "network": net,
+                                      "augment": {"weak_shift_px": 1.0, "strong_shift_px": 3.0}})
+    train(cfg, tmp_path / "alone", progress=True)
+    train_pack([cfg, cfg.model_copy(update={"seed": 1})], [tmp_path / "p0", tmp_path / "p1"], progress=True)
+    pretrain(PretrainConfig(data=str(data), out=str(tmp_path / "pre.pt"), epochs=1, network=net), progress=True)
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
+
+
+def test_every_bar_is_drawn_through_the_progress_helper():
+    """No module builds rich's Progress (or track) itself: each would draw on stdout's console."""
+    import re
+    from pathlib import Path
+
+    import sslbench
+
+    root = Path(sslbench.__file__).parent
+    direct = [str(p.relative_to(root)) for p in root.rglob("*.py") if p.name != "progress.py"
+              and re.search(r"from rich\.progress import[^\n]*\b(Progress|track)\b(?!Column)", p.read_text())]
+    assert direct == []

@@ -157,6 +157,7 @@ def test_packed_labeler_is_each_runs_labeler_bitwise():
     ("grouped", {"augment": {**AUG, "labeled_view": "none"}, "optim": {"lr": 1e-3, "alpha": "auto"}}),
     ("grouped", {"ssl_all": {"pseudo_label_net": "ema", "unlabeled_weight": 0.5}}),
     ("grouped", {"network": {**NET, "state_skip": True}, "optim": {"lr": 1e-3, "actor_lr": 1e-4}}),
+    ("grouped", {"optim": {"lr": 1e-3, "actor_lr": 0.0}}),  # the actor's pass skipped in both engines
 ])
 def test_packed_step_is_each_runs_train_step(mode, extra):
     extra = dict(extra)
@@ -311,6 +312,31 @@ def test_a_packed_run_continues_alone_and_a_lone_run_in_a_pack(data, tmp_path):
     train_pack([longer[1]], [tmp_path / "mixed2" / "flex"])  # the third packed
     assert_close_runs(tmp_path / "alone" / "fix", tmp_path / "mixed" / "fix")
     assert_close_runs(tmp_path / "alone" / "flex", tmp_path / "mixed2" / "flex")
+
+
+def test_a_frozen_actor_packs_with_a_checkpoint_that_holds_actor_state():
+    """At actor_lr 0 neither engine steps the actor, so its optimizer state is not stacked: a run resumed from a
+    checkpoint that holds some (made before the actor's pass was skipped) packs with a run that holds none, and
+    the pack skips the actor's pass too."""
+    frozen = learners([{"variant": "on"}, {"variant": "fixmatch"}], optim={"lr": 1e-3, "actor_lr": 0.0})
+    moving = learners([{"variant": "on"}], optim={"lr": 1e-3, "actor_lr": 1e-30})[0]
+    g = torch.Generator().manual_seed(0)
+    b = Batch(torch.rand(4, 7, 16, 16, generator=g), torch.randint(0, 16, (4, 2), generator=g),
+              torch.rand(4, 3, generator=g) - 0.5, torch.tensor([1.0, 0.0, 1.0, 0.0]), torch.arange(4))
+    train_step(moving, b, torch.Generator().manual_seed(1))
+    state = moving.actor_opt.state_dict()["state"]
+    assert state
+    frozen[0].actor_opt.load_state_dict({**frozen[0].actor_opt.state_dict(), "state": state})
+    actor_before = [p.detach().clone() for lrn in frozen for p in lrn.net.actor_parameters()]
+    pk = PackedLearner(frozen)
+    draws = [draw_run(lrn.cfg, 2, (16, 16), torch.Generator().manual_seed(2 + r), lrn.labeler is not None,
+                      torch.device("cpu")) for r, lrn in enumerate(frozen)]
+    packed_step(pk, Batch(b.states, b.pixels, b.actions, b.rewards, b.index), draws)
+    assert pk.actor_opt.state_dict()["state"] == {} and pk.critic_opt.state_dict()["state"] != {}
+    for r in range(2):
+        pk.sync(r)
+    after = [p.detach() for lrn in frozen for p in lrn.net.actor_parameters()]
+    assert all(torch.equal(x, y) for x, y in zip(actor_before, after))
 
 
 def test_partition_packs_runs_that_can_share_an_optimizer(data, tmp_path):

@@ -292,8 +292,8 @@ def test_anchor_loss_moves_the_critic_only():
 @pytest.mark.parametrize("variant", ["on", "fixmatch"])
 def test_a_frozen_actor_skips_its_pass_and_the_critic_update_is_the_same(variant):
     """At actor_lr 0 the actor's backward pass and step are skipped: the actor stays as it was, its optimizer
-    holds no state, and the critic's update is the same to the bit as with the actor's pass run (a learning
-    rate too small to move anything)."""
+    holds no state, and the critic's update is the same to the bit as with the actor's pass run (at a learning
+    rate of 1e-30, whose step is below the rounding of every parameter but those at exactly 0)."""
     def learner(actor_lr):
         cfg = TrainConfig(data="unused", network=NET, ssl={"variant": variant, "tau": 0.5},
                           optim={"lr": 3e-3, "actor_lr": actor_lr},

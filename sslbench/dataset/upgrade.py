@@ -149,13 +149,13 @@ def upgrade_store(path: str | os.PathLike, progress: bool = False) -> dict:
     shutil.rmtree(new_dir, ignore_errors=True)  # a killed earlier upgrade's copy
     try:
         store = DatasetStore.create(new_dir, old.meta)
-        episodes = old.episodes()
-        if progress:
-            from rich.progress import track
+        from sslbench.progress import progress as progress_bar
 
-            episodes = track(episodes, total=old.e, description=f"upgrading {p.name}")
-        for ep in episodes:
-            store.append_episode(ep)
+        with progress_bar(enabled=progress) as bar:
+            task = bar.add_task(f"upgrading {p.name}", total=old.e)
+            for ep in old.episodes():
+                store.append_episode(ep)
+                bar.advance(task)
         for name, info, arrays in old.splits():
             store.write_split(name, arrays["indices"], info, arrays["neg_image"], arrays["neg_pixels"],
                               arrays["neg_actions"])

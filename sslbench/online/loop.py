@@ -185,11 +185,13 @@ class _Bar:
 
     def __enter__(self) -> "_Bar":
         if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
 
-            self.progress = Progress(TextColumn(f"[bold]online[/] {self.cfg.ssl.variant} seed {self.cfg.seed}"),
-                                     BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                                     TimeElapsedColumn(), TimeRemainingColumn())
+            from sslbench.progress import progress
+
+            self.progress = progress(f"[bold]online[/] {self.cfg.ssl.variant} seed {self.cfg.seed}", BarColumn(),
+                                     MofNCompleteColumn(), "{task.description}", TimeElapsedColumn(),
+                                     TimeRemainingColumn())
             self.progress.__enter__()
             self.task = self.progress.add_task("", total=self.cfg.bins, completed=self.done)
         return self

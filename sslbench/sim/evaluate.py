@@ -183,10 +183,11 @@ class _bar:
 
     def __enter__(self):
         if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
-            self.progress = Progress(TextColumn("[bold]evaluate[/] sim"), BarColumn(), MofNCompleteColumn(),
-                                     TimeElapsedColumn())
+            from sslbench.progress import progress
+
+            self.progress = progress("[bold]evaluate[/] sim", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
             self.progress.__enter__()
             self.task = self.progress.add_task("", total=self.total)
         return self

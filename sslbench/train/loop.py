@@ -364,7 +364,9 @@ def epoch_randomness(seed: int, epoch: int, n: int, device: torch.device) -> tup
 
 
 def _epochs(run: Run, progress: bool) -> tuple:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from sslbench.progress import progress as progress_bar
 
     from sslbench.train.step import Batch, train_step
 
@@ -378,7 +380,7 @@ def _epochs(run: Run, progress: bool) -> tuple:
     learner.net.train()
     columns = [TextColumn("[bold]train[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
-    with Progress(*columns, disable=not progress, transient=False) as bar:
+    with progress_bar(*columns, enabled=progress) as bar:
         task = bar.add_task(cfg.ssl.variant, total=cfg.epochs, completed=state["epoch"])
         for epoch in range(state["epoch"], cfg.epochs):
             t0 = time.perf_counter()

@@ -53,6 +53,7 @@ from sslbench.train.config import SSLConfig, TrainConfig
 from sslbench.train.step import (
     Batch,
     Learner,
+    actor_trains,
     labeled_inputs,
     labeled_losses,
     one_hot_pixels,
@@ -300,8 +301,11 @@ class PackedLearner:
         self.ema_buffers = _stacked(emas, "buffers")
         self.critic_opt = _stacked_optimizer(first.critic_opt, [self.params[n] for n in self.critic_names],
                                              [lrn.critic_opt.state_dict() for lrn in learners])
+        actor_states = [lrn.actor_opt.state_dict() for lrn in learners]
+        if not actor_trains(first.actor_opt):  # never stepped, by either engine: no state to stack (a checkpoint
+            actor_states = [{**st, "state": {}} for st in actor_states]  # made before the skip may hold some)
         self.actor_opt = _stacked_optimizer(first.actor_opt, [self.params[n] for n in self.actor_names],
-                                            [lrn.actor_opt.state_dict() for lrn in learners])
+                                            actor_states)
         self.log_alpha = torch.stack([lrn.log_alpha.detach() for lrn in learners]).clone()
         self.alpha_opt = None
         if first.alpha_opt is not None:
@@ -472,12 +476,16 @@ def packed_step(pk: PackedLearner, batch: Batch, draws: list[RunDraws]) -> dict[
     w_u = pk.ssl_cfg.unlabeled_weight
     critic_loss = critic_l + w_u * critic_u
     actor_loss = actor_l + w_u * actor_u
+    # at an actor learning rate of 0 Adam would leave the actor as it is: skip its pass, as train_step does
+    train_actor = actor_trains(pk.actor_opt)
     pk.critic_opt.zero_grad(set_to_none=True)
-    pk.actor_opt.zero_grad(set_to_none=True)
-    actor_loss.sum().backward(inputs=[pk.params[n] for n in pk.actor_names], retain_graph=use_ssl)
+    if train_actor:
+        pk.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.sum().backward(inputs=[pk.params[n] for n in pk.actor_names], retain_graph=use_ssl)
     critic_loss.sum().backward(inputs=[pk.params[n] for n in pk.critic_names])
     pk.critic_opt.step()
-    pk.actor_opt.step()
+    if train_actor:
+        pk.actor_opt.step()
     if pk.alpha_opt is not None:
         pk.alpha_opt.zero_grad(set_to_none=True)
         te = pk.target_entropy
@@ -620,7 +628,9 @@ def train_pack(cfgs: list[TrainConfig], out_dirs: list, progress: bool = False, 
 
 def _train_one_pack(runs: list, progress: bool, cache_dir, mode: str) -> tuple[list[dict], list[float]]:
     """Train runs that :func:`partition` put together, to their ends; their results and time shares."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+
+    from sslbench.progress import progress as progress_bar
 
     from sslbench.train.loop import METRIC_KEYS, epoch_randomness
 
@@ -645,7 +655,7 @@ def _train_one_pack(runs: list, progress: bool, cache_dir, mode: str) -> tuple[l
     columns = [TextColumn("[bold]train[/] pack of {task.fields[runs]}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn()]
     try:
-        with Progress(*columns, disable=not progress, transient=False) as bar:
+        with progress_bar(*columns, enabled=progress) as bar:
             task = bar.add_task("pack", total=total, runs=len(slots))
             while active:
                 t_step = time.perf_counter()

@@ -248,7 +248,9 @@ def augment_batch(states: torch.Tensor, gt_q: torch.Tensor, gt_axis: torch.Tenso
 
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     """Dense pretraining; writes the checkpoint atomically to ``cfg.out`` and returns a summary."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from sslbench.progress import progress as progress_bar
 
     from sslbench.atomic import write_bytes
     from sslbench.model.checkpoint import model_payload
@@ -288,7 +290,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     columns = [TextColumn("[bold]pretrain[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
-    with Progress(*columns, disable=not progress) as bar:
+    with progress_bar(*columns, enabled=progress) as bar:
         task = bar.add_task("", total=cfg.epochs)
         for epoch in range(cfg.epochs):
             perm = torch.randperm(n, generator=torch.Generator().manual_seed(epoch_seed(cfg.seed, epoch, 0))).to(device)

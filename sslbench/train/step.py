@@ -188,6 +188,13 @@ def unlabeled_losses(net: ConvSAC, emb_s: Tensor, lam: Tensor, target: Tensor, a
     return critic, actor, logp_s
 
 
+def actor_trains(actor_opt: torch.optim.Optimizer) -> bool:
+    """Whether the actor's optimizer moves it: at a learning rate of 0 (``optim.actor_lr``) Adam leaves every
+    parameter as it is, so the step skips the actor's backward pass and update (the same numbers, while the
+    gradients are finite: a non-finite one would have made the parameters NaN)."""
+    return actor_opt.param_groups[0]["lr"] > 0
+
+
 def anchor_critic_loss(net: ConvSAC, anchor: ConvSAC, states: Tensor, emb: Tensor, labeled: Tensor) -> Tensor:
     """The warm-start anchor L^a on ``states`` (the labeled view, ``emb`` its embedding): the critic's Q map at the
     anchor's own deterministic action against the anchor's Q map, on the pixels that are not ``labeled`` (B, H, W)."""
@@ -295,7 +302,7 @@ def train_step(learner: Learner, batch: Batch, gen: torch.Generator) -> dict[str
     critic_loss = critic_l + w_u * critic_u + cfg.optim.anchor_weight * critic_a
     actor_loss = actor_l + w_u * actor_u
     # at an actor learning rate of 0 (optim.actor_lr) Adam would leave the actor as it is: skip its pass
-    train_actor = learner.actor_opt.param_groups[0]["lr"] > 0
+    train_actor = actor_trains(learner.actor_opt)
     learner.critic_opt.zero_grad(set_to_none=True)
     if train_actor:
         learner.actor_opt.zero_grad(set_to_none=True)
