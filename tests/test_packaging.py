@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import shlex
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -46,7 +48,28 @@ def test_every_dependency_is_pinned_at_its_floor():
         assert pin.release[:len(low.release)] == low.release, f"{name}: pinned {pin}, the floor is {low}"
 
 
-def test_the_lowest_script_uses_the_pins_and_the_readme_test_command():
-    script = (ROOT / ".ci" / "lowest").read_text()
-    assert "-c .ci/lowest.txt" in script and "pip check" in script
-    assert "README.md" in script  # the test command is read from the README, as .ci/run reads it
+def readme_command(heading: str, readme: Path) -> str:
+    """What .ci/readme.sh's readme_block reads under `heading` of `readme` (run in bash, as CI runs it)."""
+    script = f". {ROOT / '.ci' / 'readme.sh'}; readme_block {shlex.quote(heading)}"
+    done = subprocess.run(["bash", "-c", script], cwd=readme.parent, capture_output=True, text=True, check=True)
+    return done.stdout.strip()
+
+
+def test_ci_reads_the_readme_commands(tmp_path):
+    assert readme_command("set up", ROOT / "README.md") == "pip install torch==2.13.0 -e '.[dev]'"
+    assert readme_command("test", ROOT / "README.md") == "python3 -m pytest -q"
+    # the first command of the first block under the heading, not a later block or another section's
+    (tmp_path / "README.md").write_text(
+        "# x\n## Testing data\ntext\n## Test (one command)\n\n```bash\n\nrun-tests --fast\nother\n```\n"
+        "```bash\nnot-this\n```\n## Set up\n```\ninstall-it\n```\n")
+    assert readme_command("test", tmp_path / "README.md") == "run-tests --fast"
+    assert readme_command("set up", tmp_path / "README.md") == "install-it"
+    assert readme_command("usage", tmp_path / "README.md") == ""
+
+
+def test_both_ci_scripts_take_the_readme_commands_from_one_place():
+    for name in ("run", "lowest"):
+        script = (ROOT / ".ci" / name).read_text()
+        assert ". .ci/readme.sh" in script and "readme_block" in script and "awk" not in script, name
+    lowest = (ROOT / ".ci" / "lowest").read_text()
+    assert "-c .ci/lowest.txt" in lowest and "pip check" in lowest
