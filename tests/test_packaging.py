@@ -59,12 +59,16 @@ def test_ci_reads_the_readme_commands(tmp_path):
     assert readme_command("set up", ROOT / "README.md") == "pip install torch==2.13.0 -e '.[dev]'"
     assert readme_command("test", ROOT / "README.md") == "python3 -m pytest -q"
     # the first command of the first block under the heading, not a later block or another section's
+    # another heading that starts with the word ("Testing data", with a block of its own), comments and blank
+    # lines in the block, a later block, another section's block
     (tmp_path / "README.md").write_text(
-        "# x\n## Testing data\ntext\n## Test (one command)\n\n```bash\n\nrun-tests --fast\nother\n```\n"
-        "```bash\nnot-this\n```\n## Set up\n```\ninstall-it\n```\n")
+        "# x\n## Testing data\n```bash\nnot-the-data\n```\n## Test (one command)\n\n```bash\n\n"
+        "# run everything\n#quick\nrun-tests --fast\nother\n```\n```bash\nnot-this\n```\n"
+        "## Set up\n```\ninstall-it\n```\n## Usage\n")
     assert readme_command("test", tmp_path / "README.md") == "run-tests --fast"
     assert readme_command("set up", tmp_path / "README.md") == "install-it"
     assert readme_command("usage", tmp_path / "README.md") == ""
+    assert readme_command("deploy", tmp_path / "README.md") == ""
 
 
 def test_both_ci_scripts_take_the_readme_commands_from_one_place():
