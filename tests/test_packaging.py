@@ -58,9 +58,9 @@ def readme_command(heading: str, readme: Path) -> str:
 def test_ci_reads_the_readme_commands(tmp_path):
     assert readme_command("set up", ROOT / "README.md") == "pip install torch==2.13.0 -e '.[dev]'"
     assert readme_command("test", ROOT / "README.md") == "python3 -m pytest -q"
-    # the first command of the first block under the heading, not a later block or another section's
-    # another heading that starts with the word ("Testing data", with a block of its own), comments and blank
-    # lines in the block, a later block, another section's block
+    # the first command of the first block under the heading: not another heading that starts with the word
+    # ("Testing data", with a block of its own), a comment or blank line in the block, a later block or another
+    # section's block
     (tmp_path / "README.md").write_text(
         "# x\n## Testing data\n```bash\nnot-the-data\n```\n## Test (one command)\n\n```bash\n\n"
         "# run everything\n#quick\nrun-tests --fast\nother\n```\n```bash\nnot-this\n```\n"
