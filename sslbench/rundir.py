@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Collection
+from typing import Collection, Iterable
 
 from sslbench.errors import UserError
 
@@ -38,3 +38,10 @@ def finished_result(out: Path, checkpoint: str, progress_key: str, target: int) 
     if old.get("status") == "diverged" or (old.get("status") == "ok" and old.get(progress_key) == target):
         return old
     return None
+
+
+def last_write(files: Iterable[Path], default: float) -> float:
+    """The latest modification time among ``files`` (plain files only), on the file system's clock; ``default``
+    where there is none. A resume measures a stopped process's time with it: from the first file the process
+    wrote to the last, both on the same clock."""
+    return max((f.stat().st_mtime for f in files if f.is_file()), default=default)

@@ -21,7 +21,7 @@ from sslbench.runner.store import RunLock, read_json
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 RUN_JSON_KEYS = {"run_id", "name", "axes", "recipe", "recipe_hash", "dataset_fingerprint", "sslbench_version",
-                 "git_commit", "device", "compute_time_s"}
+                 "git_commit", "device", "compute_time_s", "processes", "earlier_compute_s"}
 
 
 @pytest.fixture(scope="module")
@@ -283,6 +283,75 @@ def test_a_run_whose_process_dies_is_a_failed_outcome_and_the_others_go_on():
     assert by_name["fine"]["status"] == "ok"
     assert by_name["killed"]["status"] == "failed"
     assert by_name["killed"]["reason"] == "ProcessFailed: its process ended with exit code 9 without a result"
+
+
+FAKE_TRAIN = """
+import time
+from pydantic import BaseModel
+
+class Config(BaseModel):
+    threads: int = 1
+    device: str = "cpu"
+    seconds: float = 0.0
+
+def train(cfg, run_dir, progress=False):
+    time.sleep(cfg.seconds)
+    (run_dir / "result.json").write_text('{"status": "ok"}')
+    return {"status": "ok"}
+"""
+
+
+def test_a_resumed_run_counts_the_compute_time_of_its_earlier_processes(tmp_path, monkeypatch):
+    """A killed process counts from its start to the last file it wrote (its pack share in a pack); one that ended
+    (a failed run, retried) with the total it wrote; before, run.json held only the last process's time."""
+    from sslbench.runner.worker import execute_run
+
+    (tmp_path / "fake_train_mod.py").write_text(FAKE_TRAIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def task(name: str, seconds: float = 0.0) -> dict:
+        return {"run_id": name, "name": name, "block": "b", "axes": {}, "run_dir": str(tmp_path / name),
+                "config": {"seconds": seconds}, "train_fn": "fake_train_mod:train",
+                "config_model": "fake_train_mod:Config"}
+
+    def started(run_dir: Path, ago: float, **meta) -> None:  # the run.json a process wrote as it started
+        run_dir.mkdir()
+        (run_dir / "run.json").write_text(json.dumps({"compute_time_s": None, **meta}))
+        os.utime(run_dir / "run.json", (now - ago, now - ago))
+
+    now = time.time()
+    killed = tmp_path / "killed"  # started 100 s ago, its last checkpoint 40 s ago, then killed
+    started(killed, 100, processes=1, earlier_compute_s=0.0)
+    (killed / "checkpoint.pt").write_bytes(b"x")
+    os.utime(killed / "checkpoint.pt", (now - 40, now - 40))
+    assert execute_run(task("killed", 0.2))["status"] == "ok"
+    meta = read_json(killed / "run.json")
+    assert meta["processes"] == 2 and meta["earlier_compute_s"] == pytest.approx(60, abs=1)
+    assert meta["compute_time_s"] == pytest.approx(60.2, abs=1) and meta["compute_time_s"] > meta["earlier_compute_s"]
+
+    packed = tmp_path / "packed"  # the same, in a pack of 4: a quarter of the process's time is this run's
+    started(packed, 100, pack_size=4, processes=2, earlier_compute_s=5.0)
+    (packed / "metrics.jsonl").write_text("{}\n")
+    os.utime(packed / "metrics.jsonl", (now - 20, now - 20))
+    execute_run(task("packed"))
+    meta = read_json(packed / "run.json")
+    assert meta["processes"] == 3 and meta["earlier_compute_s"] == pytest.approx(5 + 80 / 4, abs=1)
+
+    retried = tmp_path / "retried"  # a failed process wrote its total (its earlier processes' included)
+    retried.mkdir()
+    (retried / "run.json").write_text(json.dumps({"compute_time_s": 12.5, "processes": 2}))
+    execute_run(task("retried"))
+    meta = read_json(retried / "run.json")
+    assert meta["earlier_compute_s"] == 12.5 and meta["processes"] == 3
+    quiet = tmp_path / "quiet"  # killed before it wrote anything else: nothing to count
+    started(quiet, 100)
+    execute_run(task("quiet"))
+    meta = read_json(quiet / "run.json")
+    assert meta["earlier_compute_s"] == 0 and meta["processes"] == 2
+
+    execute_run(task("fresh"))
+    meta = read_json(tmp_path / "fresh" / "run.json")
+    assert meta["processes"] == 1 and meta["earlier_compute_s"] == 0 and meta["compute_time_s"] < 5
 
 
 def test_ray_engine_on_a_local_cluster(tmp_path, local_grid):

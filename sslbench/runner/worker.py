@@ -18,7 +18,8 @@ from typing import Any
 
 from sslbench import __version__
 from sslbench.atomic import write_json, write_text
-from sslbench.runner.store import DONE, TRAIN_CONFIG, RunLock, is_done, read_json
+from sslbench.rundir import last_write
+from sslbench.runner.store import DONE, LOCK, TRAIN_CONFIG, RunLock, is_done, read_json
 
 DEFAULT_TRAIN = "sslbench.train:train"
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -138,15 +139,41 @@ def _config(task: dict, threads: int):
 
 
 def _start_meta(task: dict, cfg, threads: int, torch_threads: int, **extra: Any) -> dict:
-    """``run.json`` as written before training (``compute_time_s`` None until the run ends)."""
+    """``run.json`` as written before training (``compute_time_s`` None until the run ends); a resumed or
+    retried run carries its earlier processes' time (:func:`earlier_compute`)."""
+    run_dir = Path(task["run_dir"])
+    earlier, processes = earlier_compute(run_dir)
     meta = {
         "run_id": task["run_id"], "name": task["name"], "block": task["block"], "axes": task["axes"],
         "sslbench_version": __version__, **task.get("meta", {}),
         "device": cfg.device, "host": platform.node(), "threads": threads, "torch_threads": torch_threads,
-        "compute_time_s": None, **extra,
+        "compute_time_s": None, "processes": processes + 1, "earlier_compute_s": round(earlier, 3), **extra,
     }
-    write_json(Path(task["run_dir"]) / "run.json", meta)
+    write_json(run_dir / "run.json", meta)
     return meta
+
+
+def earlier_compute(run_dir: Path) -> tuple[float, int]:
+    """The compute time of a run's earlier processes, and how many there were (0 for a run starting afresh).
+
+    A process that ended (a failed run, retried) wrote its total into ``run.json``. One that was killed left
+    ``compute_time_s`` None in the ``run.json`` it wrote as it started: its time runs from that file's
+    modification to the last file it wrote in the run's directory (a checkpoint, a metrics line, an online
+    journal entry), both on the file system's clock; in a pack, that divided by the pack's size (an estimate:
+    the pack's runs need not train side by side to the end). Work after that last file was lost and is done
+    again by the next process, which counts it then."""
+    path = run_dir / "run.json"
+    old = read_json(path) or {}
+    if not old:
+        return 0.0, 0
+    processes = int(old.get("processes") or 1)
+    if old.get("compute_time_s") is not None:
+        return float(old["compute_time_s"]), processes
+    started = path.stat().st_mtime
+    skip = {"run.json", LOCK}
+    last = last_write((f for f in run_dir.rglob("*") if f.name not in skip), default=started)
+    share = max(last - started, 0.0) / int(old.get("pack_size") or 1)
+    return float(old.get("earlier_compute_s") or 0.0) + share, processes
 
 
 def _record_failure(run_dir: Path, exc: BaseException) -> dict:
@@ -162,7 +189,7 @@ def _finish(task: dict, meta: dict | None, result: dict, seconds: float | None) 
     """``run.json`` with the compute time, ``DONE`` for an ok or diverged run; the outcome."""
     run_dir = Path(task["run_dir"])
     if meta is not None:
-        meta["compute_time_s"] = None if seconds is None else round(seconds, 3)
+        meta["compute_time_s"] = None if seconds is None else round(meta["earlier_compute_s"] + seconds, 3)
         write_json(run_dir / "run.json", meta)
     status = result.get("status", "ok")
     if status in ("ok", "diverged"):
