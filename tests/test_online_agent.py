@@ -268,6 +268,64 @@ def test_resume_inside_a_bin_continues_exactly(warm_start, reference, tmp_path, 
     assert sorted(p.name for p in (out / "logs").iterdir()) == sorted(p.name for p in (reference / "logs").iterdir())
 
 
+def test_a_resumed_bins_time_leaves_out_the_time_the_run_was_down(warm_start, tmp_path, monkeypatch):
+    """Stopped inside bin 1, resumed 1000 s later, stopped again after one more attempt and resumed 1000 s after
+    that: bin 1's wall time is its time while a process ran it (before, it ran from the bin's start, the
+    down time included; a second stop counted the first down time again)."""
+    import os
+    import time as real_time
+
+    from sslbench.online import Agent
+    from sslbench.online import agent as agent_module
+    from sslbench.online.loop import run_bin
+    from sslbench.online.simcell import SimCell
+
+    out = tmp_path / "run"
+    agent = new_agent(warm_start, out)
+
+    def hook(*_):
+        agent.train()
+        if agent.bins_done == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        with agent:
+            for index in range(2):
+                run_bin(sim(), index, 3, agent, hook)
+
+    class Later:  # the clock of a process started `down` seconds after the first stop
+        down = 0.0
+
+        def __getattr__(self, name):
+            return getattr(real_time, name)
+
+        def time(self):
+            return real_time.time() + self.down
+
+    def files() -> dict:
+        return {f: f.stat().st_mtime for f in out.rglob("*") if f.is_file()}
+
+    clock = Later()
+    monkeypatch.setattr(agent_module, "time", clock)
+    clock.down = 1000.0
+    before = files()
+    resumed = Agent.resume(out)
+    with pytest.raises(KeyboardInterrupt):
+        with resumed, SimCell(sim(), 1) as cell:  # one more attempt of bin 1, then stopped again, unsaved
+            cell.restore(resumed.bin_attempts)
+            resumed.observe(cell.execute(resumed.act(*cell.capture())))
+            raise KeyboardInterrupt
+    for f, t in files().items():  # what that process wrote carries its clock's time, as on a real machine
+        if before.get(f) != t:
+            os.utime(f, (t + clock.down, t + clock.down))
+    clock.down = 2000.0
+    again = Agent.resume(out)
+    with again:
+        play(again, 2)
+    bin1 = json.loads((out / "logs" / "episode_00001.json").read_text())
+    assert len(again.history) == 2 and 0 < bin1["wall_time_s"] < 500
+
+
 def test_resume_refuses_another_setup(warm_start, tmp_path):
     from sslbench.online import Agent
     from sslbench.online.agent import AGENT_FILE, AgentSetup

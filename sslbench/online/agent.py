@@ -86,6 +86,7 @@ from sslbench.config import StrictModel, validate
 from sslbench.errors import UserError
 from sslbench.logger import CameraInfo
 from sslbench.online.config import AGENT_RESUMABLE_CHANGES, AgentConfig
+from sslbench.rundir import last_write
 
 AGENT_FILE = "agent.json"
 AGENT_FORMAT = "sslbench.agent"
@@ -93,6 +94,7 @@ CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
 LOGS = "logs"
 JOURNAL = "journal"
+RESUMED = "resumed.json"  # in a bin's journal: the time the bin had run at its latest resume
 LOSS_KEYS = ("critic_loss", "actor_loss", "critic_loss_u", "actor_loss_u", "pseudo_label_fraction")
 #: names GraspLogger.attempt takes itself; observe() extras may not use them
 RESERVED_EXTRAS = ("color", "depth", "grasp_point", "orientation", "success", "pixel", "gt_q", "gt_action",
@@ -754,6 +756,7 @@ class Agent:
             if self._bin is None:
                 self._train_to(meta["steps_before"])
                 self._open_bin(meta)
+            elapsed = self._bin_time_before(j)
             self._open_log(frames["color"], frames["depth"])
             k = 0
             while (j / f"attempt_{k:03d}.npz").exists():
@@ -764,10 +767,24 @@ class Agent:
                 self._log_attempt(frames["color"], frames["depth"], meta)
                 k += 1
         self._train_to(total)
-        if begin.exists() and (j / "end.json").exists():
-            end = json.loads((j / "end.json").read_text())
-            self._finish_bin(bool(end["cleared"]), dict(end["info"]))
+        if begin.exists():  # the bin's time goes on from here: the time the run was down, or replaying, is not its
+            self._bin["time"] = time.time() - elapsed
+            if (j / "end.json").exists():  # it had ended: finish it (which removes the journal)
+                end = json.loads((j / "end.json").read_text())
+                self._finish_bin(bool(end["cleared"]), dict(end["info"]))
+            else:  # a second stop in this bin must not count this down time again
+                write_json(j / RESUMED, {"elapsed_s": elapsed})
         write_text(self.out / METRICS, "".join(json.dumps(h) + "\n" for h in self.state["history"]))
+
+    @staticmethod
+    def _bin_time_before(j: Path) -> float:
+        """The time the bin in progress had run when its process stopped: from its journal's start (``begin.npz``,
+        or the latest resume's ``resumed.json``) to the journal's latest entry, on the file system's clock."""
+        latest = last_write(j.iterdir(), default=(j / "begin.npz").stat().st_mtime)
+        if (j / RESUMED).exists():
+            before = float(json.loads((j / RESUMED).read_text())["elapsed_s"])
+            return before + max(latest - (j / RESUMED).stat().st_mtime, 0.0)
+        return max(latest - (j / "begin.npz").stat().st_mtime, 0.0)
 
     def _train_to(self, steps: int) -> None:
         """Run the training steps the journal recorded up to this point (a resume's replay)."""
