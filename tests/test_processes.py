@@ -179,3 +179,40 @@ def test_units_forked_by_the_forkserver_start_with_ctrl_c_ignored_and_may_die_al
     done = _drain(units)
     assert done[0] == (True, None)
     assert isinstance(done[1][1], ProcessFailed) and "exit code 4" in str(done[1][1])
+
+
+SIGTERM_IN_A_CALLBACK = """
+import os, signal, sys, time, weakref
+from sslbench.runner.engines import worker_init
+
+worker_init()
+
+class Thing:
+    pass
+
+def other_exit(_):  # another SystemExit that Python cannot pass on is not the worker's stop: it goes on
+    sys.exit(7)
+
+def callback(_):  # SIGTERM lands while Python runs a weakref callback, whose exceptions it cannot pass on
+    os.kill(os.getpid(), signal.SIGTERM)  # its handler runs inside os.kill
+
+first, thing = Thing(), Thing()
+refs = [weakref.ref(first, other_exit), weakref.ref(thing, callback)]
+del first
+print("after the other exit", flush=True)
+del thing
+time.sleep(3)
+print("went on")
+"""
+
+
+def test_a_worker_stopped_inside_a_weakref_callback_exits_at_once_and_quietly():
+    """SIGTERM's SystemExit inside a weakref callback (as in an import) was "ignored": a traceback on stderr and
+    the worker went on training until the SIGKILL. It exits with 128 + 15 and nothing on stderr; another
+    SystemExit lost in the same way stays Python's business (its traceback, and the worker goes on)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", SIGTERM_IN_A_CALLBACK], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 143 and "after the other exit" in proc.stdout and "went on" not in proc.stdout
+    assert proc.stderr.count("Traceback") == 1 and "SystemExit: 7" in proc.stderr, proc.stderr  # the other's only

@@ -133,19 +133,39 @@ def _noop() -> None:
 def worker_init() -> None:
     """In each local worker: leave Ctrl-C to the ablate process (a terminal sends SIGINT to the whole process
     group; the ablate process stops the workers), exit cleanly on SIGTERM (the run's lock released, no
-    resource-tracker warning), and exit as soon as the ablate process is gone however it died (SIGKILL too),
-    so that no orphan trains on. ``os.getppid()`` cannot tell: with forkserver the parent is the forkserver,
-    which lives on while its children do. The parent process's sentinel is a pipe that only the process which
-    started this one holds open: it reads EOF once that process is gone."""
+    resource-tracker warning; at once and quietly where Python cannot raise it, :func:`_exit_if_stopped`),
+    and exit as soon as the ablate process is gone however it died (SIGKILL too), so that no orphan trains on.
+    ``os.getppid()`` cannot tell: with forkserver the parent is the forkserver, which lives on while its
+    children do. The parent process's sentinel is a pipe that only the process which started this one holds
+    open: it reads EOF once that process is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_on_signal)
+    sys.unraisablehook = _exit_if_stopped
     parent = multiprocessing.parent_process()
     if parent is not None:
         threading.Thread(target=_exit_with, args=(parent,), name="sslbench-parent-watch", daemon=True).start()
 
 
+class _Stopped(SystemExit):
+    """The SystemExit of a worker's SIGTERM handler (told apart from any other in :func:`_exit_if_stopped`)."""
+
+
 def _exit_on_signal(signum: int, frame) -> None:
-    raise SystemExit(128 + signum)
+    raise _Stopped(128 + signum)
+
+
+def _exit_if_stopped(unraisable) -> None:
+    """A worker's ``sys.unraisablehook``. SIGTERM's exit raised where Python cannot pass it on (inside a weakref
+    callback or a ``__del__``, as during an import) is "ignored": a traceback on stderr, and the run goes on until
+    the SIGKILL. Exit at once instead, with its code and quietly; anything else goes to Python's hook."""
+    if isinstance(unraisable.exc_value, _Stopped):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a closed or reentrant stream: exit all the same
+                pass
+        os._exit(int(unraisable.exc_value.code))
+    sys.__unraisablehook__(unraisable)
 
 
 def _exit_with(parent) -> None:
