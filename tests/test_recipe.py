@@ -122,6 +122,8 @@ def test_bad_files_are_user_errors(tmp_path):
     recipe = load_recipe(write(tmp_path, minimal(axes={"tau_lb": [1.5], "variant": ["flexmatch"]})))
     with pytest.raises(UserError, match="tau_lb"):
         plan_grid(recipe, "r", "runs", "fp")  # a point TrainConfig refuses fails before anything runs
+    with pytest.raises(UserError, match="dataset.path '~no-such-user-xq/ds'"):
+        load_recipe(write(tmp_path, {**minimal(), "dataset": {**minimal()["dataset"], "path": "~no-such-user-xq/ds"}}))
 
 
 def test_include_exclude_and_yaml_on(tmp_path):

@@ -226,8 +226,8 @@ def test_latex_compiles(rendered, tmp_path):
     assert (tmp_path / "report.pdf").stat().st_size > 1000
 
 
-def test_recipe_seeds_and_hash(tmp_path, monkeypatch):
-    monkeypatch.setattr("sslbench.report.runs._expand_with_runner", lambda path: None)  # read as plain YAML
+def test_recipe_seeds_and_hash(tmp_path):
+    """A recipe the runner refuses (no dataset, a grid of another shape) is read as plain YAML: its grid's seeds."""
     runs = tmp_path / "runs"
     for seed in range(2):
         make_run(runs, f"on-s{seed}", ssl(), seed, 0.4e-3, run_json=False, done=False)

@@ -177,30 +177,26 @@ def ingest_run(out: Path, resolution: int, bins: int) -> str:
 
 
 class _Bar:
-    """A rich progress bar over bins: trailing SR and BCR."""
+    """A rich progress bar over bins: trailing SR and BCR (draws nothing when not ``enabled``)."""
 
     def __init__(self, enabled: bool, cfg: OnlineConfig, done: int):
-        self.enabled, self.cfg, self.done = enabled, cfg, done
-        self.progress = None
+        from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        from sslbench.progress import progress
+
+        self.cfg, self.done = cfg, done
+        self.progress = progress(f"[bold]online[/] {cfg.ssl.variant} seed {cfg.seed}", BarColumn(),
+                                 MofNCompleteColumn(), "{task.description}", TimeElapsedColumn(),
+                                 TimeRemainingColumn(), enabled=enabled)
 
     def __enter__(self) -> "_Bar":
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
-
-            from sslbench.progress import progress
-
-            self.progress = progress(f"[bold]online[/] {self.cfg.ssl.variant} seed {self.cfg.seed}", BarColumn(),
-                                     MofNCompleteColumn(), "{task.description}", TimeElapsedColumn(),
-                                     TimeRemainingColumn())
-            self.progress.__enter__()
-            self.task = self.progress.add_task("", total=self.cfg.bins, completed=self.done)
+        self.progress.__enter__()
+        self.task = self.progress.add_task("", total=self.cfg.bins, completed=self.done)
         return self
 
     def update(self, metrics) -> None:
-        if self.progress is not None:
-            self.progress.update(self.task, completed=len(metrics.bins),
-                                 description=f"SR {metrics.success_rate():.0%} BCR {metrics.bin_completion_rate():.0%}")
+        self.progress.update(self.task, completed=len(metrics.bins),
+                             description=f"SR {metrics.success_rate():.0%} BCR {metrics.bin_completion_rate():.0%}")
 
     def __exit__(self, *exc) -> None:
-        if self.progress is not None:
-            self.progress.__exit__(*exc)
+        self.progress.__exit__(*exc)

@@ -262,7 +262,7 @@ def sort_key(key: CellKey) -> tuple:
 class RecipeInfo:
     path: str
     sha256: str
-    source: str  # "runner" (expanded by sslbench.runner.recipe) or "yaml" (read as plain YAML)
+    source: str  # "runner" (expanded by sslbench.runner.recipe) or "yaml (not a grid recipe: why)" (plain YAML)
     seeds: int | None  # seeds per cell the recipe names
     expected: dict[CellKey, int] | None  # seeds per cell, when the runner could expand the recipe
     expected_online: dict[CellKey, int] | None = None
@@ -298,29 +298,22 @@ def _find_seeds(obj: Any) -> int | None:
     return None
 
 
-def _expand_with_runner(path: Path) -> tuple[list[dict], str | None] | None:
-    """The resolved configs of a recipe's runs and the runner's recipe hash, via ``sslbench.runner.recipe``.
+def _expand_with_runner(path: Path) -> tuple[list[dict], str]:
+    """The resolved configs of a grid recipe's runs and the runner's recipe hash (``sslbench.runner.recipe``);
+    a UserError for a recipe that is not a grid recipe."""
+    from sslbench.runner import recipe as mod  # noqa: PLC0415
 
-    None when that module (another stage) is absent or has another API; the recipe is then read as plain YAML.
-    """
-    try:
-        from sslbench.runner import recipe as mod  # noqa: PLC0415
-    except ImportError:
-        return None
-    if not all(hasattr(mod, n) for n in ("load_recipe", "expand", "base_config", "apply_point")):
-        return None
-    recipe = mod.load_recipe(path)  # a UserError (an invalid recipe) goes to the user
+    recipe = mod.load_recipe(path)
     base = mod.base_config(recipe)
     configs = [mod.apply_point(base, p.values) for p in mod.expand(recipe)]
-    full = mod.split_train_size(recipe, configs) if hasattr(mod, "split_train_size") and configs else None
+    full = mod.split_train_size(recipe, configs) if configs else None
     dumps = []
     for c in configs:
         d = c.model_dump(mode="json")
         if d.get("train_size") is None:
             d["train_size"] = full  # a run without train_size trains on the whole train split
         dumps.append(d)
-    rhash = mod.recipe_hash(recipe) if hasattr(mod, "recipe_hash") else None
-    return dumps, rhash
+    return dumps, mod.recipe_hash(recipe)
 
 
 def read_recipe(path: str | os.PathLike) -> RecipeInfo:
@@ -337,14 +330,9 @@ def read_recipe(path: str | os.PathLike) -> RecipeInfo:
         raise UserError(f"recipe {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
     sha = hashlib.sha256(raw).hexdigest()
     try:
-        expanded = _expand_with_runner(p)
+        configs, rhash = _expand_with_runner(p)
     except UserError as exc:  # not a grid recipe (an online recipe, say): still its hash and seeds
         return RecipeInfo(str(p), sha, f"yaml (not a grid recipe: {exc})", _find_seeds(data), None)
-    except Exception:  # noqa: BLE001 - another stage's API we only adapt to; plain YAML is the fallback
-        expanded = None
-    if expanded is None:
-        return RecipeInfo(str(p), sha, "yaml", _find_seeds(data), None)
-    configs, rhash = expanded
     offline: dict[CellKey, set] = {}
     online: dict[CellKey, set] = {}
     for cfg in configs:

@@ -95,19 +95,21 @@ def _report(proc: BaseProcess, reader: Connection) -> tuple[Any, BaseException |
     try:
         if reader.poll():  # data, or EOF
             return reader.recv()
-        return None, ProcessFailed(_ended(proc, "without a result"))  # ended, its pipe held open by another
+        return None, _no_result(proc)  # ended, its pipe held open by another
     except (EOFError, OSError):  # it sent nothing: killed, out of memory, a crash in C
-        return None, ProcessFailed(_ended(proc, "without a result"))
+        return None, _no_result(proc)
     except Exception as exc:  # a report that does not unpickle here
         return None, ProcessFailed(f"its report could not be read ({type(exc).__name__}: {exc})")
     finally:
         reader.close()
-        _join(proc, EXIT_GRACE_S)
+        if proc.exitcode is None:
+            _join(proc, EXIT_GRACE_S)
 
 
-def _ended(proc: BaseProcess, how: str) -> str:
+def _no_result(proc: BaseProcess) -> ProcessFailed:
+    """A unit whose process ended without sending its result: the exit code says how (joined first to know it)."""
     _join(proc, EXIT_GRACE_S)
-    return f"its process ended with exit code {proc.exitcode} {how}"
+    return ProcessFailed(f"its process ended with exit code {proc.exitcode} without a result")
 
 
 def _join(proc: BaseProcess, grace_s: float) -> None:

@@ -161,8 +161,16 @@ def recipe_hash(recipe: Recipe) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def _data_path(recipe: Recipe, where: str) -> str:
+    """The recipe's dataset path, absolute (``~`` expanded; an unknown ``~user`` is a one-line error)."""
+    try:
+        return str(Path(recipe.dataset.path).expanduser().absolute())
+    except RuntimeError as exc:  # Path.expanduser: no such user's home
+        raise UserError(f"{where}: dataset.path {recipe.dataset.path!r}: {exc}") from None
+
+
 def base_config(recipe: Recipe, where: str = "recipe") -> TrainConfig:
-    data = dict(recipe.train, data=str(Path(recipe.dataset.path).expanduser().absolute()))
+    data = dict(recipe.train, data=_data_path(recipe, where))
     return validate(TrainConfig, data, where=f"{where} train")
 
 
@@ -182,7 +190,7 @@ def block_train(recipe: Recipe, block: str) -> dict:
 def block_config(recipe: Recipe, block: str, where: str = "recipe") -> TrainConfig:
     """The defaults of a block's runs: the recipe's train with the block's own settings merged over it."""
     data = deep_merge(dict(recipe.train), block_train(recipe, block))
-    data["data"] = str(Path(recipe.dataset.path).expanduser().absolute())
+    data["data"] = _data_path(recipe, where)
     return validate(TrainConfig, data, where=f"{where} train")
 
 

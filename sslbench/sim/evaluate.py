@@ -156,16 +156,21 @@ def evaluate_model(policy_net, cfg: SimEvalConfig, cache_dir: str | Path | None 
     ``random_success_rate``, ``attempts``, ``successes``, ``bins``, ``bins_cleared``, ``reasons`` and the
     baselines' ``heuristic`` / ``random`` result dicts, ``config``; with ``ceiling`` also ``ceiling``: the
     result dict of each of :data:`sslbench.sim.ceiling.CEILING_POLICIES` on the same bins."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
+
+    from sslbench.progress import progress as progress_bar
     from sslbench.sim.ceiling import CEILING_POLICIES, ceiling_policy
 
     names = tuple(CEILING_POLICIES) if ceiling else ()
-    bar = _bar(progress, cfg.attempts * (1 + len(names)))
-    with bar:
-        model = run_policy(cfg, greedy_policy(policy_net, cfg.taboo_radius_m), progress=bar.advance_to)
+    with progress_bar("[bold]evaluate[/] sim", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      enabled=progress) as bar:
+        task = bar.add_task("", total=cfg.attempts * (1 + len(names)))
+        model = run_policy(cfg, greedy_policy(policy_net, cfg.taboo_radius_m),
+                           progress=lambda n: bar.update(task, completed=n))
         extra = {}
         for k, name in enumerate(names, start=1):
             extra[name] = run_policy(cfg, ceiling_policy(name, policy_net, cfg),
-                                     progress=lambda n, k=k: bar.advance_to(k * cfg.attempts + n))
+                                     progress=lambda n, k=k: bar.update(task, completed=k * cfg.attempts + n))
     base = baseline_rates(cfg, cache_dir)
     out = {"success_rate": model["success_rate"], "heuristic_success_rate": base["heuristic"]["success_rate"],
            "random_success_rate": base["random"]["success_rate"], "attempts": model["attempts"],
@@ -175,30 +180,6 @@ def evaluate_model(policy_net, cfg: SimEvalConfig, cache_dir: str | Path | None 
     if ceiling:
         out["ceiling"] = extra
     return out
-
-
-class _bar:
-    def __init__(self, enabled: bool, total: int):
-        self.enabled, self.total, self.progress = enabled, total, None
-
-    def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
-
-            from sslbench.progress import progress
-
-            self.progress = progress("[bold]evaluate[/] sim", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-            self.progress.__enter__()
-            self.task = self.progress.add_task("", total=self.total)
-        return self
-
-    def advance_to(self, n: int) -> None:
-        if self.progress is not None:
-            self.progress.update(self.task, completed=n)
-
-    def __exit__(self, *exc):
-        if self.progress is not None:
-            self.progress.__exit__(*exc)
 
 
 def check_scenes_match(in_channels: int, resolution: int, trained_resolution: int | None, where: str) -> None:

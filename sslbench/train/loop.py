@@ -364,7 +364,7 @@ def epoch_randomness(seed: int, epoch: int, n: int, device: torch.device) -> tup
 
 
 def _epochs(run: Run, progress: bool) -> tuple:
-    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from sslbench.progress import progress as progress_bar
 
@@ -378,7 +378,7 @@ def _epochs(run: Run, progress: bool) -> tuple:
     n, bsz = states.shape[0], cfg.optim.batch_size
     steps = math.ceil(n / bsz)
     learner.net.train()
-    columns = [TextColumn("[bold]train[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+    columns = ["[bold]train[/] {task.description}", BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
     with progress_bar(*columns, enabled=progress) as bar:
         task = bar.add_task(cfg.ssl.variant, total=cfg.epochs, completed=state["epoch"])

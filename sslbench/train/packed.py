@@ -628,7 +628,7 @@ def train_pack(cfgs: list[TrainConfig], out_dirs: list, progress: bool = False, 
 
 def _train_one_pack(runs: list, progress: bool, cache_dir, mode: str) -> tuple[list[dict], list[float]]:
     """Train runs that :func:`partition` put together, to their ends; their results and time shares."""
-    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
 
     from sslbench.progress import progress as progress_bar
 
@@ -652,7 +652,7 @@ def _train_one_pack(runs: list, progress: bool, cache_dir, mode: str) -> tuple[l
     sums = torch.zeros(len(active), len(METRIC_KEYS) + 2, device=device)
     nonfinite = torch.zeros(len(active), dtype=torch.bool, device=device)
     total = sum(s.run.cfg.epochs - s.epoch for s in slots)
-    columns = [TextColumn("[bold]train[/] pack of {task.fields[runs]}"), BarColumn(), MofNCompleteColumn(),
+    columns = ["[bold]train[/] pack of {task.fields[runs]}", BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn()]
     try:
         with progress_bar(*columns, enabled=progress) as bar:

@@ -248,7 +248,7 @@ def augment_batch(states: torch.Tensor, gt_q: torch.Tensor, gt_axis: torch.Tenso
 
 def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     """Dense pretraining; writes the checkpoint atomically to ``cfg.out`` and returns a summary."""
-    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from sslbench.progress import progress as progress_bar
 
@@ -288,7 +288,7 @@ def pretrain(cfg: PretrainConfig, progress: bool = True) -> dict:
     steps = math.ceil(n / bsz)
     history = []
     t0 = time.perf_counter()
-    columns = [TextColumn("[bold]pretrain[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+    columns = ["[bold]pretrain[/] {task.description}", BarColumn(), MofNCompleteColumn(),
                TimeElapsedColumn(), TimeRemainingColumn()]
     with progress_bar(*columns, enabled=progress) as bar:
         task = bar.add_task("", total=cfg.epochs)
