@@ -1,4 +1,4 @@
-# Table I's findings, sized for a 2-core laptop (~30 min from nothing), on data like the paper's evaluation
+# Table I's findings, sized for a 2-core laptop (~20 min from nothing), on data like the paper's evaluation
 # data: a warm start is pretrained on offline scenes with dense ground truth (shared with recipes/online.yaml
 # and recipes/table1.yaml), it collects 780 grasps on online scenes (10-12 everyday objects) as the paper
 # collects its 900, and every run is fine-tuned from it on the sparse 0/1 rewards.
