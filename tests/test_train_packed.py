@@ -152,6 +152,23 @@ def test_packed_labeler_is_each_runs_labeler_bitwise():
 # -- the step ------------------------------------------------------------------------------------------
 
 
+def biases_normalised_away(net: torch.nn.Module) -> set[str]:
+    """The biases of convolutions that feed a per-channel GroupNorm: the norm subtracts them again, so their
+    gradient is zero in exact arithmetic and only rounding noise reaches them, which Adam scales to steps of up to
+    its learning rate. Two engines that sum in another order (vmap against one run's step, and on another CPU)
+    move them apart by up to that much; every other parameter agrees to rounding."""
+    out = set()
+    for prefix, module in net.named_modules():
+        if isinstance(module, torch.nn.Sequential):
+            kids = list(module.named_children())
+            for (name, conv), (_, norm) in zip(kids, kids[1:]):
+                if (isinstance(conv, torch.nn.Conv2d) and conv.bias is not None and isinstance(norm, torch.nn.GroupNorm)
+                        and norm.num_groups == norm.num_channels):
+                    out.add(f"{prefix}.{name}.bias" if prefix else f"{name}.bias")
+    return out
+
+
+
 @pytest.mark.parametrize("mode,extra", [
     ("grouped", {}), ("vmap", {}),
     ("grouped", {"augment": {**AUG, "labeled_view": "none"}, "optim": {"lr": 1e-3, "alpha": "auto"}}),
@@ -187,8 +204,12 @@ def test_packed_step_is_each_runs_train_step(mode, extra):
     for r in range(p):  # the generators were used alike
         assert torch.equal(gens_alone[r].get_state(), gens_pack[r].get_state())
         pk.sync(r)
+        noise_driven = biases_normalised_away(alone[r].ema)
         for (name, x), (_, y) in zip(alone[r].ema.named_parameters(), mirrors[r].ema.named_parameters()):
-            assert torch.allclose(x, y, rtol=1e-4, atol=1e-5), (r, name)
+            if name in noise_driven:  # Adam steps them by rounding noise: at most ~lr a step, 4 steps
+                assert (x - y).abs().max() <= 4 * alone[r].cfg.optim.lr, (r, name)
+            else:
+                assert torch.allclose(x, y, rtol=1e-4, atol=1e-5), (r, name)
         sa, sp = alone[r].critic_opt.state_dict(), mirrors[r].critic_opt.state_dict()
         assert sa["state"].keys() == sp["state"].keys() and sa["state"][0]["step"] == sp["state"][0]["step"]
 
