@@ -2,12 +2,13 @@
 
 The first N bins of an online run do not depend on how many bins follow (no schedule reads the total), so an
 80-bin run's metrics.jsonl holds the windows of every shorter run on the same seeds. For N = 40, 45, ..., 80:
-the estimated budget (SELECTION_MIN, the warm start's selection from nothing as measured on 2026-12-24, plus
+the estimated budget (SELECTION_MIN, the warm start's making and selection from nothing: 18 min on the machines of
+2026-12-23/24, 10 min on the faster one of 2026-12-24 evening; pass the machine's own as the second argument, plus
 half the runs' compute to bin N: the loop's wall time there and each run's own overhead, held-out evaluation
 and ingest, from run.json), ON's last 15-bin window and the control's on the same bins, ON's lowest trailing
 window after the first 100 attempts, its BCR, and the SSL variants' gain over the control.
 
-    python docs/studies/online-bins-cut.py [RUNS_DIR]      (default runs/online)
+    python docs/studies/online-bins-cut.py [RUNS_DIR [SELECTION_MIN]]      (defaults runs/online, 18)
 """
 import glob
 import json
@@ -37,13 +38,13 @@ def lowest(metrics: list, n: int) -> float:
     return min(100 * b["trailing_success_rate"] for b in metrics[:n] if b["step"] > 100)
 
 
-def main(runs_dir: str) -> None:
+def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
     runs = load(runs_dir)
     seeds = sorted({k[-1] for k in runs if k.startswith("on-seed")})
     print("bins  budget | " + " | ".join(f"ON seed {s}: SR  control  gain  lowest  BCR" for s in seeds)
           + " | SSL gain: mean (lowest)")
     for n in range(40, len(runs[f"on-seed{seeds[0]}"][0]) + 1, 5):
-        budget = SELECTION_MIN + sum(m[n - 1]["wall_time_s"] + over for m, over in runs.values()) / 2 / 60
+        budget = selection_min + sum(m[n - 1]["wall_time_s"] + over for m, over in runs.values()) / 2 / 60
         row = f"{n:4d} {budget:5.1f} min |"
         for s in seeds:
             on, control = runs[f"on-seed{s}"][0], runs[f"control-on-seed{s}"][0]
@@ -56,4 +57,4 @@ def main(runs_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "runs/online")
+    main(sys.argv[1] if len(sys.argv) > 1 else "runs/online", float(sys.argv[2]) if len(sys.argv) > 2 else SELECTION_MIN)
