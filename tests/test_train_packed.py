@@ -168,7 +168,6 @@ def biases_normalised_away(net: torch.nn.Module) -> set[str]:
     return out
 
 
-
 @pytest.mark.parametrize("mode,extra", [
     ("grouped", {}), ("vmap", {}),
     ("grouped", {"augment": {**AUG, "labeled_view": "none"}, "optim": {"lr": 1e-3, "alpha": "auto"}}),
@@ -187,7 +186,8 @@ def test_packed_step_is_each_runs_train_step(mode, extra):
     data = torch.rand(n, 7, h, w, generator=g)
     gens_alone = [torch.Generator().manual_seed(100 + r) for r in range(p)]
     gens_pack = [torch.Generator().manual_seed(100 + r) for r in range(p)]
-    for _ in range(4):
+    steps = 4
+    for _ in range(steps):
         idx = torch.stack([torch.randperm(n, generator=g)[:b] for _ in range(p)])
         px = torch.randint(0, h, (p, b, 2), generator=g)
         act = torch.rand(p, b, 3, generator=g) - 0.5
@@ -206,8 +206,8 @@ def test_packed_step_is_each_runs_train_step(mode, extra):
         pk.sync(r)
         noise_driven = biases_normalised_away(alone[r].ema)
         for (name, x), (_, y) in zip(alone[r].ema.named_parameters(), mirrors[r].ema.named_parameters()):
-            if name in noise_driven:  # Adam steps them by rounding noise: at most ~lr a step, 4 steps
-                assert (x - y).abs().max() <= 4 * alone[r].cfg.optim.lr, (r, name)
+            if name in noise_driven:  # Adam steps them by rounding noise: at most ~lr a step
+                assert (x - y).abs().max() <= steps * alone[r].cfg.optim.lr, (r, name)
             else:
                 assert torch.allclose(x, y, rtol=1e-4, atol=1e-5), (r, name)
         sa, sp = alone[r].critic_opt.state_dict(), mirrors[r].critic_opt.state_dict()

@@ -57,4 +57,5 @@ def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "runs/online", float(sys.argv[2]) if len(sys.argv) > 2 else SELECTION_MIN)
+    args = sys.argv[1:]
+    main(args[0] if args else "runs/online", float(args[1]) if len(args) > 1 else SELECTION_MIN)
