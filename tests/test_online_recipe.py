@@ -210,6 +210,59 @@ def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change
             {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
 
 
+def test_the_exploration_pilots_differ_from_the_online_recipe_in_their_blocks_only(tmp_path):
+    """docs/studies/online-exploration-pilots.yaml is recipes/online.yaml as it is (its warm start chosen among
+    pretraining seeds 0-2, its 80 bins at 3 steps, its held-out evaluation) except, per block: epsilon 0 for a
+    control and for ON, and epsilon 0 with the critic at 2e-4; 2 seeds each, all ON."""
+    from sslbench.online.recipe import base_config, load_online_recipe, plan_online
+
+    online = load_online_recipe(ROOT / "recipes" / "online.yaml")
+    other = load_online_recipe(ROOT / "docs" / "studies" / "online-exploration-pilots.yaml")
+    assert other.pretrain == online.pretrain and other.online == online.online
+    runs, specs, _ = plan_online(other, "pilots", tmp_path, "fp")
+    reference = base_config(online).model_dump()
+    eps0 = {"exploration": {**reference["exploration"], "epsilon": 0.0}}
+    blocks = {"eps0-control": {**eps0, "train_steps_per_attempt": 0}, "eps0": eps0,
+              "eps0-lr2e-4": {**eps0, "optim": {**reference["optim"], "lr": 2.0e-4}}}
+    assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
+    for r in runs:
+        got = specs[r.run_id].model_dump()
+        assert got["ssl"]["variant"] == "on"
+        expected = {**reference, **blocks[r.block]}
+        assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
+            {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
+
+
+def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_path, capsys):
+    """docs/studies/online-never-below.py: the trailing windows after the first 100 attempts, counted below the
+    control's greedy held-out figure and below the control's window on the same bins, the largest deficit."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("never", ROOT / "docs" / "studies" / "online-never-below.py")
+    never = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(never)
+
+    def run(name, successes, greedy):
+        d = tmp_path / f"online-{name}-0123456789"
+        d.mkdir()
+        lines = [{"step": 10 * (i + 1), "bin": i, "bin_successes": s, "bin_attempts": 10} for i, s in
+                 enumerate(successes)]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        (d / "result.json").write_text(json.dumps({"sim_success_rate": greedy}))
+
+    run("control-on-seed0", [6] * 30, 0.6)
+    run("on-seed0", [6] * 10 + [2] + [6] * 4 + [9] * 15, 0.8)  # bin 10 fails: windows 10-24 hold it
+    windows = never.windows(never.load(str(tmp_path))["on-seed0"][0])
+    assert [w[0] for w in windows] == list(range(10, 30))  # ending after attempt 100
+    assert windows[0] == (10, 62, 110) and windows[5] == (15, 9 * 6 + 2 + 4 * 6 + 9, 150)
+    never.main(str(tmp_path))
+    row = capsys.readouterr().out.splitlines()[1].split()
+    assert row[0] == "on-seed0" and row[1] == "20"  # 20 windows after the first 100 attempts
+    assert row[2:5] == ["6", "<60.0", f"{100 * 62 / 110:.1f}"]  # below the control's greedy 60%: windows 10-15
+    assert row[5:9] == ["(10)", "|", "0", "|"]  # the control's windows are all 60%: none below its own figure
+    assert row[9:12] == ["6", f"{100 * 62 / 110 - 60:+.1f}", "(10,"]  # 6 below the control, at most 3.6 points
+
+
 def test_control_runs_and_the_final_evaluation_reach_table_ii(tmp_path, monkeypatch):
     """The recipe's control block (the warm start acting alone) and evaluation.sim through `sslbench online`:
     each run's result holds its final policy's greedy held-out success, the control's equals `sslbench
