@@ -7,7 +7,7 @@ import json
 import pytest
 
 from sslbench.errors import UserError
-from sslbench.runner.warmstart import PretrainSpec, WarmStartSelection, check_spec, select_best
+from sslbench.runner.warmstart import PretrainSpec, WarmStartSelection, check_spec, checkpoint_fingerprint, select_best
 
 NET = {"widths": [8, 16], "embed_dim": 8, "head_hidden": 8}
 TINY_SIM = {"attempts": 2, "seed": 777, "objects": "4-5", "camera_width": 160, "camera_height": 120}
@@ -73,3 +73,26 @@ def test_selection_plays_the_candidates_in_the_simulator(offline, tmp_path):
 def test_a_bad_selection_is_a_one_line_error_naming_it(select, message):
     with pytest.raises((UserError, ValueError), match=message):
         check_spec(PretrainSpec(checkpoint="ws.pt", collect={"out": "off", "attempts": 10}, select=select), "r.yaml")
+
+
+def test_the_same_warm_start_made_again_elsewhere_has_the_same_fingerprint_and_other_weights_another(offline, tmp_path):
+    """A warm start's fingerprint (part of its runs' ids) is its weights and settings: made again from nothing,
+    in another folder and with another wall time, it is the same; another seed's, or one changed weight, is not."""
+    import torch
+
+    from sslbench.train.pretrain import pretrain
+
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        pretrain(_pcfg(offline, tmp_path / name / "pretrain.pt").model_copy(update={"seed": seed}), progress=False)
+    a, b, c = (tmp_path / n / "pretrain.pt" for n in "abc")
+    assert a.read_bytes() != b.read_bytes()  # the file differs (wall time, out path): its sha256 would
+    assert checkpoint_fingerprint(a) == checkpoint_fingerprint(b) != checkpoint_fingerprint(c)
+    ckpt = torch.load(a, weights_only=True)
+    name = next(iter(ckpt["model"]))
+    ckpt["model"][name] = ckpt["model"][name].clone()
+    ckpt["model"][name].view(-1)[0] += 1e-6
+    torch.save(ckpt, tmp_path / "d.pt")
+    assert checkpoint_fingerprint(tmp_path / "d.pt") != checkpoint_fingerprint(a)
+    with pytest.raises(UserError, match="not an sslbench ConvSAC checkpoint"):
+        torch.save({"x": 1}, tmp_path / "e.pt")
+        checkpoint_fingerprint(tmp_path / "e.pt")

@@ -63,7 +63,7 @@ def online(
         TRAIN_FN,
         base_config,
         checkpoint_path,
-        file_sha256,
+        checkpoint_fingerprint,
         load_online_recipe,
         plan_online,
         prepare_checkpoint,
@@ -87,7 +87,7 @@ def online(
         raise UserError(f"--only {only!r} matches none of the recipe's {total} runs")
     ckpt = checkpoint_path(recipe)
     if dry_run:
-        fingerprint = file_sha256(ckpt) if ckpt.exists() else None
+        fingerprint = checkpoint_fingerprint(ckpt) if ckpt.exists() else None
     else:
         fingerprint = prepare_checkpoint(recipe, progress=True, log=console.print)
     runs, specs, total = plan_online(recipe, recipe_path, runs_dir, fingerprint, only=only, device=device)

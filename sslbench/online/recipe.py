@@ -33,7 +33,7 @@ from sslbench.config import StrictModel, read_yaml_mapping, validate
 from sslbench.errors import UserError
 from sslbench.online.config import OnlineConfig
 from sslbench.runner.recipe import Grid
-from sslbench.runner.warmstart import PretrainSpec, check_spec, file_sha256, prepare_checkpoint as _prepare
+from sslbench.runner.warmstart import PretrainSpec, check_spec, checkpoint_fingerprint, prepare_checkpoint as _prepare
 
 TRAIN_FN = "sslbench.online.recipe:run_task"
 CONFIG_MODEL = "sslbench.online.config:OnlineConfig"

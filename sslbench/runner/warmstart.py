@@ -5,8 +5,9 @@ Both recipe kinds use it: an online recipe's runs learn online from it (``pretra
 and a Table I recipe may name it (``pretrain:``) so that its dataset is collected by the warm start's
 policy (``dataset.collect.policy: model:CHECKPOINT``, as the paper collects its evaluation data) and its
 runs start from it (``train.init: CHECKPOINT``, or per block). Making it is resumable (the collection is)
-and locked (two processes: one makes it, the other is told to wait). The checkpoint's SHA-256 joins the
-runs' identity: a new warm start means new runs.
+and locked (two processes: one makes it, the other is told to wait). The checkpoint's fingerprint
+(:func:`checkpoint_fingerprint`: its weights and settings, not when or where it was made) joins the runs'
+identity: a new warm start means new runs, the same warm start made again from nothing the same runs.
 
 With ``select:`` the warm start is the best of several pretraining seeds on validation bins: each seed's
 checkpoint (``<checkpoint dir>/candidates/seed<S>.pt``) is played greedy on bins of a scene seed other than
@@ -118,7 +119,7 @@ def prepare_checkpoint(spec: PretrainSpec, progress: bool = True, log: Callable 
                     pretrain(pcfg, progress=progress)
                 else:
                     select_best(spec.select, pcfg, ckpt, progress, log)
-    return file_sha256(ckpt)
+    return checkpoint_fingerprint(ckpt)
 
 
 def select_best(select: WarmStartSelection, pcfg, ckpt: Path, progress: bool, log: Callable) -> dict:
@@ -154,9 +155,46 @@ def select_best(select: WarmStartSelection, pcfg, ckpt: Path, progress: bool, lo
     return record
 
 
-def file_sha256(path: Path) -> str:
+# where and when a checkpoint was made: not part of what it is
+VOLATILE = (("pretrain", "summary", "wall_time_s"), ("pretrain", "config", "out"), ("pretrain", "config", "data"))
+
+
+def checkpoint_fingerprint(path: str | Path) -> str:
+    """A short hash of what a checkpoint is: its weights (and EMA), network, settings and training history,
+    without its pretraining's wall time and paths (:data:`VOLATILE`). The same warm start made again (another
+    day, another checkout) has the same fingerprint, so its runs keep their ids; different weights never do."""
+    from sslbench.model.checkpoint import read_checkpoint
+
+    ckpt = read_checkpoint(path)  # loaded afresh: dropping its volatile entries changes nothing on disk
+    for *parents, key in VOLATILE:
+        node = ckpt
+        for k in parents:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(key, None)
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
+    _feed(h, ckpt)
     return h.hexdigest()[:16]
+
+
+def _feed(h, obj: Any) -> None:
+    """Feed ``obj`` to ``h`` canonically: dicts by sorted key, tensors by dtype, shape and bytes."""
+    import json
+
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().to("cpu").contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}:".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(f"D{len(obj)}:".encode())
+        for k in sorted(obj, key=str):
+            h.update(f"{k!r}=".encode())
+            _feed(h, obj[k])
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"L{len(obj)}:".encode())
+        for x in obj:
+            _feed(h, x)
+    else:
+        h.update(json.dumps(obj, sort_keys=True, default=str).encode())
