@@ -533,6 +533,49 @@ def test_table2_bookkeeping(tmp_path):
     assert not (out / "table1.csv").exists()  # no offline runs
 
 
+def test_table2_windows_reads_each_run_against_the_warm_start_and_the_control(tmp_path):
+    """table2_windows: per seed, the trailing windows (15 bins) that end after the first 100 attempts, below the
+    control's greedy held-out figure, their lowest, below the control's window on the same bins, and the lowest
+    difference from it; the control's own row counts its windows below its own figure."""
+    runs = tmp_path / "runs"
+
+    def make(name, s, seed, successes, greedy, steps_per_attempt=3):
+        d = runs / name
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"seed": seed, "ssl": s, "window": 15,
+                                                   "train_steps_per_attempt": steps_per_attempt}))
+        (d / "result.json").write_text(json.dumps({
+            "kind": "online", "status": "ok", "success_rate": sum(successes[-15:]) / 150, "window": 15,
+            "bin_completion_rate": 0.0, "attempts": 10 * len(successes), "bins": len(successes),
+            "sim_success_rate": greedy, "sim_attempts": 100, "wall_time_s": 5.0}))
+        (d / "metrics.jsonl").write_text("".join(json.dumps({
+            "step": 10 * (i + 1), "bin": i, "bin_successes": k, "bin_attempts": 10, "bins_done": i + 1,
+            "trailing_success_rate": 0.5, "trailing_bin_completion_rate": 0.0}) + "\n"
+            for i, k in enumerate(successes)))
+
+    for seed in (0, 1):
+        make(f"control-{seed}", ssl(), seed, [6] * 30, 0.6, steps_per_attempt=0)
+    make("on-0", ssl(), 0, [6] * 10 + [2] + [6] * 4 + [9] * 15, 0.8)  # bin 10 fails: windows 10-15 below 60%
+    make("on-1", ssl(), 1, [7] * 30, 0.8)
+    write_report(runs, tmp_path / "out", figures=False)
+    md = (tmp_path / "out" / "table2_windows.md").read_text()
+    rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]] for ln in md.splitlines()
+            if ln.startswith("| ") and not ln.startswith("| Method")}
+    low = f"{100 * 62 / 110:.1f}"  # the window of bins 0-10, the first to end after attempt 100
+    assert rows["ON"] == ["", "", "60.0 / 60.0", "6 of 20 / 0 of 20", f"{low} / 70.0", "6 of 20 / 0 of 20",
+                          f"{100 * 62 / 110 - 60:+.1f} / +10.0"]
+    assert rows["Warm start (no training)"] == ["", "", "60.0 / 60.0", "0 of 20 / 0 of 20", "60.0 / 60.0", "—", "—"]
+    assert "Per seed (0 / 1)" in md and (tmp_path / "out" / "table2_windows.tex").exists()
+    # without the control's held-out figure there is no warm start to read against: no table
+    for seed in (0, 1):
+        result = runs / f"control-{seed}" / "result.json"
+        data = json.loads(result.read_text())
+        del data["sim_success_rate"]
+        result.write_text(json.dumps(data))
+    write_report(runs, tmp_path / "none", figures=False)
+    assert not (tmp_path / "none" / "table2_windows.md").exists()
+
+
 def test_online_order_finding_and_marks(tmp_path):
     runs = tmp_path / "runs"
     variants = [("on", ssl(), 0.50), ("fi", ssl("fixmatch"), 0.60), ("fl", _sc(False, False), 0.70),

@@ -348,6 +348,9 @@ def _build_online(report: Report, runs, expected, figures: bool) -> None:
     report.online = onl.aggregate_online(runs, expected)
     comps = onl.online_comparisons(report.online)
     report.tables.append(onl.table2(report.online, comps))
+    windows = onl.windows_table(report.online, runs)
+    if windows is not None:
+        report.tables.append(windows)
     report.online_findings = fnd.online_findings(report.online)
     frames = []
     for name, c in comps.items():

@@ -194,6 +194,72 @@ def table2(online: pd.DataFrame, comps: dict | None = None) -> Table:
     return Table("table2", "Table II: online learning (SR, BCR %)", header, rows, caption, align)
 
 
+#: issue 16's "never below the warm start after the first 100 attempts": windows ending after this many attempts
+WINDOWS_AFTER = 100
+
+
+def trailing_windows(run: Run) -> list[float]:
+    """A run's trailing success (%) over its latest ``window`` bins (fewer before that many), one per bin whose
+    window ends after the first ``WINDOWS_AFTER`` attempts, from metrics.jsonl's per-bin counts."""
+    window = int(_num(run.result.get("window")) or _num(run.config.get("window")) or 15)
+    bins = [(m, _num(m.get("bin_successes")), _num(m.get("bin_attempts"))) for m in run.metrics]
+    bins = [(int(_num(m.get("step")) or 0), s, a) for m, s, a in bins if s is not None and a]
+    out = []
+    for n, (step, _, _) in enumerate(bins, start=1):
+        if step > WINDOWS_AFTER:
+            last = bins[max(0, n - window):n]
+            out.append(100 * sum(s for _, s, _ in last) / sum(a for _, _, a in last))
+    return out
+
+
+def windows_table(online: pd.DataFrame, runs: list[Run]) -> Table | None:
+    """Each variant's trailing windows after the first 100 attempts against the warm start, per seed: how many
+    fall below the warm start's greedy held-out success (the control's ``evaluation.sim`` figure), the lowest,
+    how many fall below the control's window on the same bins, and the largest deficit against it. None
+    without a control whose final policy was evaluated."""
+    controls = {r.seed: r for r in runs if r.key.method == CONTROL and r.status != "failed"}
+    ws = {s: _num(r.result.get("sim_success_rate")) for s, r in controls.items()}
+    ws = {s: 100 * v for s, v in ws.items() if v is not None}
+    if not ws:
+        return None
+    base = {s: trailing_windows(controls[s]) for s in ws}
+    label = Labeller(list(online["key"]))
+    rows = []
+    for key in online["key"]:
+        per_seed = sorted((r.seed, trailing_windows(r)) for r in runs
+                          if r.key == key and r.status != "failed" and r.seed in ws)
+        per_seed = [(s, w[:len(base[s])]) for s, w in per_seed if w and base[s]]
+        if not per_seed:
+            continue
+
+        def each(f) -> str:
+            return " / ".join(f(s, w) for s, w in per_seed)
+
+        control = key.method == CONTROL
+        gaps = {s: [a - b for a, b in zip(w, base[s])] for s, w in per_seed}
+        rows.append([
+            Cell(label(key)), Cell(yn(key, "soft")), Cell(yn(key, "contextual")),
+            Cell(each(lambda s, w: f"{ws[s]:.1f}")),
+            Cell(each(lambda s, w: f"{sum(v < ws[s] for v in w)} of {len(w)}")),
+            Cell(each(lambda s, w: f"{min(w):.1f}")),
+            Cell("—" if control else each(lambda s, w: f"{sum(g < 0 for g in gaps[s])} of {len(w)}")),
+            Cell("—" if control else each(lambda s, w: f"{min(gaps[s]):+.1f}"))])
+    if not rows:
+        return None
+    seeds = " / ".join(str(s) for s in sorted(ws))
+    caption = (f"Never below the warm start after the first 100 attempts? Per seed ({seeds}): "
+               "the trailing windows (SR over the latest 15 bins, fewer before bin 15) that end after "
+               f"the first {WINDOWS_AFTER} attempts. WS: the warm start's greedy success on the held-out bins (the "
+               "control's Greedy held-out figure of Table II); below WS: windows under it, and the lowest window. "
+               "The control's own row shows how much of that the bins decide: the warm start acting on the same "
+               "bins without training. Below control: windows under the control's window on the same bins and "
+               "seed; lowest − control: the variant's window minus the control's where that is lowest, in "
+               "percentage points (positive: never below the control).")
+    header = ["Method", "S", "C", "WS (%)", "Below WS", "Lowest (%)", "Below control", "Lowest − control (pp)"]
+    return Table("table2_windows", "Table II: trailing windows against the warm start", header, rows, caption,
+                 "lcc" + "r" * (len(header) - 3))
+
+
 def online_curves(runs: list[Run], points: int = 200) -> dict[CellKey, tuple]:
     """Trailing success rate (%) against grasp steps per variant: mean and 95% CI over seeds on a shared step
     grid, from the first step at which the trailing window is full (``bins_done`` >= the run's window).
