@@ -177,6 +177,17 @@ def _blocks(reference: dict) -> dict:
     }
 
 
+def _assert_on_blocks(runs, specs, reference: dict, blocks: dict) -> None:
+    """Every block ran at seeds 0 and 1, all ON, each run's settings the reference's with its block's changes."""
+    assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
+    for r in runs:
+        got = specs[r.run_id].model_dump()
+        assert got["ssl"]["variant"] == "on"
+        expected = {**reference, **blocks[r.block]}
+        assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
+            {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
+
+
 @pytest.mark.parametrize("study", ["online-on-pilots", "online-no-learning", "online-anchor-pilots",
                                    "online-steps-pilots"])
 def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change_only(tmp_path, study):
@@ -201,13 +212,7 @@ def test_online_studies_differ_from_the_online_recipes_on_in_their_blocks_change
     runs, specs, _ = plan_online(other, study, tmp_path, "fp")
     reference = base_config(online).model_dump()
     blocks = _blocks(reference)[study]
-    assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
-    for r in runs:
-        got = specs[r.run_id].model_dump()
-        assert got["ssl"]["variant"] == "on"
-        expected = {**reference, **blocks[r.block]}
-        assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
-            {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
+    _assert_on_blocks(runs, specs, reference, blocks)
 
 
 def test_the_exploration_pilots_differ_from_the_online_recipe_in_their_blocks_only(tmp_path):
@@ -224,13 +229,7 @@ def test_the_exploration_pilots_differ_from_the_online_recipe_in_their_blocks_on
     eps0 = {"exploration": {**reference["exploration"], "epsilon": 0.0}}
     blocks = {"eps0-control": {**eps0, "train_steps_per_attempt": 0}, "eps0": eps0,
               "eps0-lr2e-4": {**eps0, "optim": {**reference["optim"], "lr": 2.0e-4}}}
-    assert sorted((r.block, r.axes["seed"]) for r in runs) == sorted((b, s) for b in blocks for s in (0, 1))
-    for r in runs:
-        got = specs[r.run_id].model_dump()
-        assert got["ssl"]["variant"] == "on"
-        expected = {**reference, **blocks[r.block]}
-        assert {k: v for k, v in got.items() if k not in ("seed", "ssl")} == \
-            {k: v for k, v in expected.items() if k not in ("seed", "ssl")}
+    _assert_on_blocks(runs, specs, reference, blocks)
 
 
 def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_path, capsys):
