@@ -12,6 +12,7 @@ window after the first 100 attempts, its BCR, and the SSL variants' gain over th
 """
 import glob
 import json
+import re
 import sys
 
 SELECTION_MIN = 18.0
@@ -21,6 +22,8 @@ WINDOW = 15
 def load(runs_dir: str) -> dict:
     runs = {}
     for d in sorted(glob.glob(f"{runs_dir}/online-*")):
+        if not glob.glob(f"{d}/run.json"):  # not finished
+            continue
         metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
         overhead = json.load(open(f"{d}/run.json"))["compute_time_s"] - metrics[-1]["wall_time_s"]
         runs[d.rsplit("/", 1)[-1].rsplit("-", 1)[0].removeprefix("online-")] = (metrics, overhead)
@@ -41,6 +44,10 @@ def lowest(metrics: list, n: int) -> float:
 def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
     runs = load(runs_dir)
     seeds = sorted({k[-1] for k in runs if k.startswith("on-seed")})
+    missing = [f"control-on-seed{s}" for s in seeds if f"control-on-seed{s}" not in runs]
+    if not seeds or missing:
+        sys.exit(f"online-bins-cut: {runs_dir} has no " + (", ".join(missing) if missing else "on-seedN")
+                 + " run (recipes/online.yaml's control and on blocks)")
     print("bins  budget | " + " | ".join(f"ON seed {s}: SR  control  gain  lowest  BCR" for s in seeds)
           + " | SSL gain: mean (lowest)")
     for n in range(40, len(runs[f"on-seed{seeds[0]}"][0]) + 1, 5):
@@ -58,4 +65,6 @@ def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?", args[1]):
+        sys.exit(f"online-bins-cut: SELECTION_MIN must be a number of minutes, not {args[1]!r}")
     main(args[0] if args else "runs/online", float(args[1]) if len(args) > 1 else SELECTION_MIN)

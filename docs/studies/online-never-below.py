@@ -45,6 +45,10 @@ def windows(metrics: list) -> list[tuple[int, int, int]]:
 def main(runs_dir: str = "runs/online", ref: float | None = None) -> None:
     runs = load(runs_dir)
     controls = {re.search(r"seed(\d+)$", k).group(1): v for k, v in runs.items() if "control" in k}
+    missing = sorted({k for k in runs if "control" not in k and re.search(r"seed(\d+)$", k).group(1) not in controls})
+    if not runs or missing:
+        sys.exit(f"online-never-below: {runs_dir} " + (f"has no finished control run for {', '.join(missing)}"
+                 if missing else "holds no finished online run (online-NAME-ID with a result.json)"))
     print(f"{'run':44s} windows  below REF  lowest (bin) | control below REF | below control  "
           "largest deficit (bin, Fisher p)")
     for name, (metrics, _) in runs.items():
@@ -67,4 +71,6 @@ def main(runs_dir: str = "runs/online", ref: float | None = None) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
+    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?", args[1]):
+        sys.exit(f"online-never-below: REF_PERCENT must be a number, not {args[1]!r}")
     main(args[0] if args else "runs/online", float(args[1]) if len(args) > 1 else None)
