@@ -262,6 +262,65 @@ def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_p
     assert row[9:12] == ["6", f"{100 * 62 / 110 - 60:+.1f}", "(10,"]  # 6 below the control, at most 3.6 points
 
 
+def _study(name):
+    """A script of docs/studies/ as a module."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name.replace("-", "_"), ROOT / "docs" / "studies" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _study_run(folder, name, successes, attempts=10, greedy=0.6):
+    d = folder / f"online-{name}-0123456789"
+    d.mkdir(parents=True)
+    lines = [{"step": attempts * (i + 1), "bin": i, "bin_successes": int(s), "bin_attempts": attempts,
+              "bin_cleared": False, "trailing_success_rate": s / attempts, "wall_time_s": i + 1.0}
+             for i, s in enumerate(successes)]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    (d / "result.json").write_text(json.dumps({"sim_success_rate": greedy}))
+    (d / "run.json").write_text(json.dumps({"compute_time_s": len(successes) + 10.0}))
+
+
+def test_target_noise_plays_a_constant_gain_on_the_controls_bins(tmp_path, capsys):
+    """docs/studies/online-target-noise.py: its windows are online-never-below.py's, a binomial control has no
+    intra-bin correlation, and the chance of never dipping below the warm start's figure rises with the gain
+    from ~0 at no gain to 1 far ahead, while the chance of the last window reaching +10 is ~1/2 at +10."""
+    import numpy as np
+
+    noise, never = _study("online-target-noise"), _study("online-never-below")
+    rng = np.random.default_rng(0)
+    _study_run(tmp_path, "control-on-seed0", list(rng.binomial(10, 0.6, size=80)))
+    attempts, successes, ref = noise.load_controls(str(tmp_path))["0"]
+    assert ref == 0.6 and len(attempts) == 80
+    expected = [100 * s / a for _, s, a in never.windows(never.load(str(tmp_path))["control-on-seed0"][0])]
+    assert np.allclose(noise.windows(attempts, successes), expected)
+    assert noise.intra_bin_correlation(attempts, np.full(80, 6)) == 0.0  # no spread at all: clipped at 0
+    assert noise.intra_bin_correlation(attempts, np.array([0, 10] * 40)) > 0.9  # each bin all or nothing
+    sims = noise.simulate(attempts, 0.7, 0.0, 5000, np.random.default_rng(1))
+    assert sims.shape == (5000, 80) and abs(sims.mean() / 10 - 0.7) < 0.01
+    noise.main(str(tmp_path), replicates=4000)
+    rows = {r.split()[0]: r.replace("|", " ").split() for r in capsys.readouterr().out.splitlines()
+            if r.strip().startswith(("+", "-")) and "|" in r}
+    never_chance = [float(rows[g][5]) for g in ("+0.0", "+5.0", "+10.0", "+20.0")]
+    assert never_chance == sorted(never_chance) and never_chance[0] < 0.05 and never_chance[-1] > 0.99
+    assert 0.4 < float(rows["+10.0"][6]) < 0.6
+
+
+def test_the_study_scripts_name_a_missing_run_in_one_line(tmp_path, capsys):
+    """A runs folder without runs, or an ON run without its seed's control, is one line naming what is missing."""
+    for name in ("online-never-below", "online-bins-cut", "online-target-noise"):
+        with pytest.raises(SystemExit) as empty:
+            _study(name).main(str(tmp_path / "nothing"))
+        assert str(tmp_path / "nothing") in str(empty.value) and name in str(empty.value)
+    _study_run(tmp_path / "no-control", "on-seed0", [6] * 20)
+    for name, missing in (("online-never-below", "on-seed0"), ("online-bins-cut", "control-on-seed0")):
+        with pytest.raises(SystemExit) as lacking:
+            _study(name).main(str(tmp_path / "no-control"))
+        assert missing in str(lacking.value) and "\n" not in str(lacking.value)
+
+
 def test_control_runs_and_the_final_evaluation_reach_table_ii(tmp_path, monkeypatch):
     """The recipe's control block (the warm start acting alone) and evaluation.sim through `sslbench online`:
     each run's result holds its final policy's greedy held-out success, the control's equals `sslbench
