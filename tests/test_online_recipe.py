@@ -247,7 +247,7 @@ def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_p
         lines = [{"step": 10 * (i + 1), "bin": i, "bin_successes": s, "bin_attempts": 10} for i, s in
                  enumerate(successes)]
         (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-        (d / "result.json").write_text(json.dumps({"sim_success_rate": greedy}))
+        (d / "result.json").write_text(json.dumps({"status": "ok", "sim_success_rate": greedy}))
 
     run("control-on-seed0", [6] * 30, 0.6)
     run("on-seed0", [6] * 10 + [2] + [6] * 4 + [9] * 15, 0.8)  # bin 10 fails: windows 10-24 hold it
@@ -272,53 +272,92 @@ def _study(name):
     return module
 
 
-def _study_run(folder, name, successes, attempts=10, greedy=0.6):
+def _study_run(folder, name, successes, attempts=10, greedy=0.6, objects=12):
+    """A finished online run folder as the study scripts read it; attempts and objects per bin or one for all."""
     d = folder / f"online-{name}-0123456789"
     d.mkdir(parents=True)
-    lines = [{"step": attempts * (i + 1), "bin": i, "bin_successes": int(s), "bin_attempts": attempts,
-              "bin_cleared": False, "trailing_success_rate": s / attempts, "wall_time_s": i + 1.0}
-             for i, s in enumerate(successes)]
+    n = len(successes)
+    attempts = [attempts] * n if isinstance(attempts, int) else attempts
+    objects = [objects] * n if isinstance(objects, int) else objects
+    steps = [sum(attempts[:i + 1]) for i in range(n)]
+    lines = [{"step": steps[i], "bin": i, "bin_successes": int(successes[i]), "bin_attempts": attempts[i],
+              "bin_objects": objects[i], "bin_cleared": successes[i] == objects[i],
+              "trailing_success_rate": successes[i] / attempts[i], "wall_time_s": i + 1.0} for i in range(n)]
     (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-    (d / "result.json").write_text(json.dumps({"sim_success_rate": greedy}))
-    (d / "run.json").write_text(json.dumps({"compute_time_s": len(successes) + 10.0}))
+    (d / "result.json").write_text(json.dumps({"status": "ok", "sim_success_rate": greedy}))
+    (d / "run.json").write_text(json.dumps({"compute_time_s": n + 10.0}))
+    (d / "config.json").write_text(json.dumps({"window": 15, "max_attempts_per_bin": 15}))
+    return d
 
 
 def test_target_noise_plays_a_constant_gain_on_the_controls_bins(tmp_path, capsys):
-    """docs/studies/online-target-noise.py: its windows are online-never-below.py's, a binomial control has no
-    intra-bin correlation, and the chance of never dipping below the warm start's figure rises with the gain
-    from ~0 at no gain to 1 far ahead, while the chance of the last window reaching +10 is ~1/2 at +10."""
+    """docs/studies/online-target-noise.py: its windows are online-never-below.py's, the intra-bin correlation
+    it fits is the one a Beta-spread simulation was made with, a simulated bin ends when its objects are picked,
+    and the chance of never dipping below the warm start's figure rises with the gain from ~0 at no gain to 1
+    far ahead, while the chance of the last window reaching +10 is ~1/2 at +10."""
     import numpy as np
 
     noise, never = _study("online-target-noise"), _study("online-never-below")
     rng = np.random.default_rng(0)
-    _study_run(tmp_path, "control-on-seed0", list(rng.binomial(10, 0.6, size=80)))
-    attempts, successes, ref = noise.load_controls(str(tmp_path))["0"]
-    assert ref == 0.6 and len(attempts) == 80
+    attempts = [int(a) for a in rng.integers(11, 16, size=80)]
+    _study_run(tmp_path, "control-on-seed0", [int(rng.binomial(a, 0.6)) for a in attempts], attempts=attempts)
+    control = noise.load_controls(str(tmp_path))["0"]
+    assert control.ref == 0.6 and len(control.attempts) == 80 and (control.objects == 12).all()
+    assert (control.window, control.max_attempts) == (15, 15)
+    rates, after = noise.trailing(control.attempts, control.successes, control.window)
     expected = [100 * s / a for _, s, a in never.windows(never.load(str(tmp_path))["control-on-seed0"][0])]
-    assert np.allclose(noise.windows(attempts, successes), expected)
-    assert noise.intra_bin_correlation(attempts, np.full(80, 6)) == 0.0  # no spread at all: clipped at 0
-    assert noise.intra_bin_correlation(attempts, np.array([0, 10] * 40)) > 0.9  # each bin all or nothing
-    sims = noise.simulate(attempts, 0.7, 0.0, 5000, np.random.default_rng(1))
-    assert sims.shape == (5000, 80) and abs(sims.mean() / 10 - 0.7) < 0.01
+    assert np.allclose(rates[after], expected)  # pooled over the window's attempts, not a mean of bin rates
+
+    many = np.full(3000, 99)  # bins that are never cleared: 15 attempts each
+    for rho in (0.0, 0.05, 0.2):
+        tries, got = noise.simulate(many, 15, 0.6, rho, 1, np.random.default_rng(1))
+        assert (tries == 15).all() and abs(got.mean() / 15 - 0.6) < 0.01
+        assert abs(noise.intra_bin_correlation(tries[0], got[0]) - rho) < 0.015, rho
+    assert noise.intra_bin_correlation(np.full(80, 10), np.full(80, 6)) == 0.0  # no spread at all: clipped at 0
+    assert noise.intra_bin_correlation(np.full(80, 10), np.array([0, 10] * 40)) == 0.99  # all or nothing
+    tries, got = noise.simulate(np.array([10, 12]), 15, 1.0, 0.0, 3, np.random.default_rng(2))
+    assert (tries == [10, 12]).all() and (got == [10, 12]).all()  # cleared on the last object
+    tries, got = noise.simulate(np.array([10, 12]), 15, 0.0, 0.0, 3, np.random.default_rng(2))
+    assert (tries == 15).all() and (got == 0).all()
+
     noise.main(str(tmp_path), replicates=4000)
-    rows = {r.split()[0]: r.replace("|", " ").split() for r in capsys.readouterr().out.splitlines()
-            if r.strip().startswith(("+", "-")) and "|" in r}
-    never_chance = [float(rows[g][5]) for g in ("+0.0", "+5.0", "+10.0", "+20.0")]
-    assert never_chance == sorted(never_chance) and never_chance[0] < 0.05 and never_chance[-1] > 0.99
-    assert 0.4 < float(rows["+10.0"][6]) < 0.6
+    out = capsys.readouterr().out.splitlines()
+    rows = {r.split()[0]: r.replace("|", " ").split() for r in out if r.strip().startswith(("+", "-")) and "|" in r}
+    for never_col, last_col in ((5, 6), (10, 11)):  # the binomial model's columns, then the bins model's
+        chance = [float(rows[g][never_col]) for g in ("+0.0", "+5.0", "+10.0", "+20.0")]
+        assert chance == sorted(chance) and chance[0] < 0.05 and chance[-1] > 0.99
+        assert 0.35 < float(rows["+10.0"][last_col]) < 0.65
+    control_row = next(r for r in out if r.strip().startswith("the control")).replace("|", " ").split()
+    assert int(control_row[2]) == sum(r < 60.0 for r in expected)
+    assert out[-2].startswith("under 60% on 600 held-out attempts, the chance of a policy at 60.0%: 0.48,")
+    assert out[-1].startswith("under 60% on 1000 held-out attempts, the chance of a policy at 60.0%: 0.49,")
 
 
-def test_the_study_scripts_name_a_missing_run_in_one_line(tmp_path, capsys):
-    """A runs folder without runs, or an ON run without its seed's control, is one line naming what is missing."""
+def test_the_study_scripts_name_a_missing_run_or_a_bad_argument_in_one_line(tmp_path):
+    """A runs folder without finished runs, a run without its seed's control or ON run, or a number argument
+    that is not one: one line naming what is wrong, exit 1, no traceback. A failed run counts as missing."""
+    import subprocess
+    import sys
+
+    def fails(name, *args):
+        script = ROOT / "docs" / "studies" / f"{name}.py"
+        res = subprocess.run([sys.executable, str(script), *map(str, args)], capture_output=True, text=True)
+        assert res.returncode == 1 and res.stdout == "" and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert res.stderr.startswith(f"{name}: ")
+        return res.stderr
+
     for name in ("online-never-below", "online-bins-cut", "online-target-noise"):
-        with pytest.raises(SystemExit) as empty:
-            _study(name).main(str(tmp_path / "nothing"))
-        assert str(tmp_path / "nothing") in str(empty.value) and name in str(empty.value)
-    _study_run(tmp_path / "no-control", "on-seed0", [6] * 20)
-    for name, missing in (("online-never-below", "on-seed0"), ("online-bins-cut", "control-on-seed0")):
-        with pytest.raises(SystemExit) as lacking:
-            _study(name).main(str(tmp_path / "no-control"))
-        assert missing in str(lacking.value) and "\n" not in str(lacking.value)
+        assert str(tmp_path / "nothing") in fails(name, tmp_path / "nothing")
+    lone = tmp_path / "no-control"
+    _study_run(lone, "on-seed0", [6] * 20)
+    _study_run(lone, "fixmatch-tau0.95-seed3", [6] * 20)
+    failed = _study_run(lone, "control-on-seed0", [6] * 20)
+    (failed / "result.json").write_text(json.dumps({"status": "failed"}))
+    assert "on-seed0" in fails("online-never-below", lone)
+    assert "control-on-seed0, control-on-seed3, on-seed3" in fails("online-bins-cut", lone)
+    assert "no finished control run" in fails("online-target-noise", lone)
+    assert "'x'" in fails("online-never-below", lone, "x") and "'x'" in fails("online-bins-cut", lone, "x")
+    assert "'0'" in fails("online-target-noise", lone, "0")
 
 
 def test_control_runs_and_the_final_evaluation_reach_table_ii(tmp_path, monkeypatch):
@@ -391,6 +430,7 @@ def test_the_bins_cut_reads_shorter_runs_off_a_finished_one(tmp_path, capsys):
                  for i, s in enumerate(successes)]
         (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
         (d / "run.json").write_text(json.dumps({"compute_time_s": lines[-1]["wall_time_s"] + overhead}))
+        (d / "result.json").write_text(json.dumps({"status": "ok"}))
 
     run("on-seed0", [5] * 30 + [8] * 10 + [10] * 5, 6.0, 60.0)
     run("control-on-seed0", [5] * 45, 1.0, 60.0)

@@ -20,14 +20,23 @@ WINDOW = 15
 
 
 def load(runs_dir: str) -> dict:
+    """NAME-seedN -> (metrics, overhead s) of every finished run (an ok result.json, metrics and compute time)."""
     runs = {}
-    for d in sorted(glob.glob(f"{runs_dir}/online-*")):
-        if not glob.glob(f"{d}/run.json"):  # not finished
+    for d in sorted(glob.glob(f"{runs_dir}/online-*-seed*")):
+        name = d.rsplit("/", 1)[-1].rsplit("-", 1)[0].removeprefix("online-")
+        try:
+            ok = json.load(open(f"{d}/result.json")).get("status") == "ok"
+            metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+            compute = json.load(open(f"{d}/run.json"))["compute_time_s"]
+        except (OSError, ValueError, KeyError):  # unfinished or unreadable
             continue
-        metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
-        overhead = json.load(open(f"{d}/run.json"))["compute_time_s"] - metrics[-1]["wall_time_s"]
-        runs[d.rsplit("/", 1)[-1].rsplit("-", 1)[0].removeprefix("online-")] = (metrics, overhead)
+        if ok and metrics and compute is not None and re.search(r"seed\d+$", name):
+            runs[name] = (metrics, compute - metrics[-1]["wall_time_s"])
     return runs
+
+
+def seed(name: str) -> str:
+    return re.search(r"seed(\d+)$", name).group(1)
 
 
 def window(metrics: list, n: int) -> tuple[float, float]:
@@ -43,10 +52,10 @@ def lowest(metrics: list, n: int) -> float:
 
 def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
     runs = load(runs_dir)
-    seeds = sorted({k[-1] for k in runs if k.startswith("on-seed")})
-    missing = [f"control-on-seed{s}" for s in seeds if f"control-on-seed{s}" not in runs]
+    seeds = sorted({seed(k) for k in runs if k.startswith("on-seed")}, key=int)
+    missing = sorted({f"{kind}-seed{seed(k)}" for k in runs for kind in ("control-on", "on")} - set(runs))
     if not seeds or missing:
-        sys.exit(f"online-bins-cut: {runs_dir} has no " + (", ".join(missing) if missing else "on-seedN")
+        sys.exit(f"online-bins-cut: {runs_dir} has no finished " + (", ".join(missing) if seeds else "on-seedN")
                  + " run (recipes/online.yaml's control and on blocks)")
     print("bins  budget | " + " | ".join(f"ON seed {s}: SR  control  gain  lowest  BCR" for s in seeds)
           + " | SSL gain: mean (lowest)")
@@ -57,7 +66,7 @@ def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
             on, control = runs[f"on-seed{s}"][0], runs[f"control-on-seed{s}"][0]
             (sr, bcr), (c, _) = window(on, n), window(control, n)
             row += f" {sr:13.1f} {c:8.1f} {sr - c:+5.1f} {lowest(on, n):7.1f} {bcr:4.1f} |"
-        gains = [window(m, n)[0] - window(runs[f"control-on-seed{k[-1]}"][0], n)[0]
+        gains = [window(m, n)[0] - window(runs[f"control-on-seed{seed(k)}"][0], n)[0]
                  for k, (m, _) in runs.items() if not k.startswith(("on-", "control-"))]
         row += f" {sum(gains) / len(gains):+5.1f} ({min(gains):+5.1f})" if gains else ""
         print(row)
@@ -65,6 +74,6 @@ def main(runs_dir: str, selection_min: float = SELECTION_MIN) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?", args[1]):
+    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?|\.\d+", args[1]):
         sys.exit(f"online-bins-cut: SELECTION_MIN must be a number of minutes, not {args[1]!r}")
     main(args[0] if args else "runs/online", float(args[1]) if len(args) > 1 else SELECTION_MIN)

@@ -22,13 +22,17 @@ AFTER = 100
 
 
 def load(runs_dir: str) -> dict:
+    """NAME-seedN -> (metrics, result) of every finished run (an ok result.json and its metrics.jsonl)."""
     runs = {}
-    for d in sorted(glob.glob(f"{runs_dir}/online-*")):
-        if not glob.glob(f"{d}/result.json"):
-            continue
+    for d in sorted(glob.glob(f"{runs_dir}/online-*-seed*")):
         name = d.rsplit("/", 1)[-1].removeprefix("online-").rsplit("-", 1)[0]
-        runs[name] = ([json.loads(line) for line in open(f"{d}/metrics.jsonl")],
-                      json.load(open(f"{d}/result.json")))
+        try:
+            result = json.load(open(f"{d}/result.json"))
+            metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+        except (OSError, ValueError):  # unfinished or unreadable
+            continue
+        if result.get("status") == "ok" and metrics and re.search(r"seed\d+$", name):
+            runs[name] = (metrics, result)
     return runs
 
 
@@ -71,6 +75,6 @@ def main(runs_dir: str = "runs/online", ref: float | None = None) -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?", args[1]):
+    if len(args) > 1 and not re.fullmatch(r"\d+(\.\d*)?|\.\d+", args[1]):
         sys.exit(f"online-never-below: REF_PERCENT must be a number, not {args[1]!r}")
     main(args[0] if args else "runs/online", float(args[1]) if len(args) > 1 else None)
