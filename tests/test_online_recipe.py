@@ -232,36 +232,6 @@ def test_the_exploration_pilots_differ_from_the_online_recipe_in_their_blocks_on
     _assert_on_blocks(runs, specs, reference, blocks)
 
 
-def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_path, capsys):
-    """docs/studies/online-never-below.py: the trailing windows after the first 100 attempts, counted below the
-    control's greedy held-out figure and below the control's window on the same bins, the largest deficit."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("never", ROOT / "docs" / "studies" / "online-never-below.py")
-    never = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(never)
-
-    def run(name, successes, greedy):
-        d = tmp_path / f"online-{name}-0123456789"
-        d.mkdir()
-        lines = [{"step": 10 * (i + 1), "bin": i, "bin_successes": s, "bin_attempts": 10} for i, s in
-                 enumerate(successes)]
-        (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-        (d / "result.json").write_text(json.dumps({"status": "ok", "sim_success_rate": greedy}))
-
-    run("control-on-seed0", [6] * 30, 0.6)
-    run("on-seed0", [6] * 10 + [2] + [6] * 4 + [9] * 15, 0.8)  # bin 10 fails: windows 10-24 hold it
-    windows = never.windows(never.load(str(tmp_path))["on-seed0"][0])
-    assert [w[0] for w in windows] == list(range(10, 30))  # ending after attempt 100
-    assert windows[0] == (10, 62, 110) and windows[5] == (15, 9 * 6 + 2 + 4 * 6 + 9, 150)
-    never.main(str(tmp_path))
-    row = capsys.readouterr().out.splitlines()[1].split()
-    assert row[0] == "on-seed0" and row[1] == "20"  # 20 windows after the first 100 attempts
-    assert row[2:5] == ["6", "<60.0", f"{100 * 62 / 110:.1f}"]  # below the control's greedy 60%: windows 10-15
-    assert row[5:9] == ["(10)", "|", "0", "|"]  # the control's windows are all 60%: none below its own figure
-    assert row[9:12] == ["6", f"{100 * 62 / 110 - 60:+.1f}", "(10,"]  # 6 below the control, at most 3.6 points
-
-
 def _study(name):
     """A script of docs/studies/ as a module."""
     import importlib.util
@@ -272,8 +242,9 @@ def _study(name):
     return module
 
 
-def _study_run(folder, name, successes, attempts=10, greedy=0.6, objects=12):
-    """A finished online run folder as the study scripts read it; attempts and objects per bin or one for all."""
+def _study_run(folder, name, successes, attempts=10, greedy=0.6, objects=12, seconds_per_bin=1.0, overhead=10.0):
+    """A finished online run folder as the study scripts read it; attempts and objects per bin or one for all, the
+    loop's wall time ``seconds_per_bin`` a bin and the run's compute time ``overhead`` seconds more."""
     d = folder / f"online-{name}-0123456789"
     d.mkdir(parents=True)
     n = len(successes)
@@ -282,12 +253,31 @@ def _study_run(folder, name, successes, attempts=10, greedy=0.6, objects=12):
     steps = [sum(attempts[:i + 1]) for i in range(n)]
     lines = [{"step": steps[i], "bin": i, "bin_successes": int(successes[i]), "bin_attempts": attempts[i],
               "bin_objects": objects[i], "bin_cleared": successes[i] == objects[i],
-              "trailing_success_rate": successes[i] / attempts[i], "wall_time_s": i + 1.0} for i in range(n)]
+              "trailing_success_rate": successes[i] / attempts[i], "wall_time_s": seconds_per_bin * (i + 1)}
+             for i in range(n)]
     (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     (d / "result.json").write_text(json.dumps({"status": "ok", "sim_success_rate": greedy}))
-    (d / "run.json").write_text(json.dumps({"compute_time_s": n + 10.0}))
+    (d / "run.json").write_text(json.dumps({"compute_time_s": lines[-1]["wall_time_s"] + overhead}))
     (d / "config.json").write_text(json.dumps({"window": 15, "max_attempts_per_bin": 15}))
     return d
+
+
+def test_never_below_reads_each_run_against_the_warm_start_and_its_control(tmp_path, capsys):
+    """docs/studies/online-never-below.py: the trailing windows after the first 100 attempts, counted below the
+    control's greedy held-out figure and below the control's window on the same bins, the largest deficit."""
+    never = _study("online-never-below")
+    _study_run(tmp_path, "control-on-seed0", [6] * 30, greedy=0.6)
+    # bin 10 fails: windows 10-24 hold it
+    _study_run(tmp_path, "on-seed0", [6] * 10 + [2] + [6] * 4 + [9] * 15, greedy=0.8)
+    windows = never.windows(never.load(str(tmp_path))["on-seed0"][0])
+    assert [w[0] for w in windows] == list(range(10, 30))  # ending after attempt 100
+    assert windows[0] == (10, 62, 110) and windows[5] == (15, 9 * 6 + 2 + 4 * 6 + 9, 150)
+    never.main(str(tmp_path))
+    row = capsys.readouterr().out.splitlines()[1].split()
+    assert row[0] == "on-seed0" and row[1] == "20"  # 20 windows after the first 100 attempts
+    assert row[2:5] == ["6", "<60.0", f"{100 * 62 / 110:.1f}"]  # below the control's greedy 60%: windows 10-15
+    assert row[5:9] == ["(10)", "|", "0", "|"]  # the control's windows are all 60%: none below its own figure
+    assert row[9:12] == ["6", f"{100 * 62 / 110 - 60:+.1f}", "(10,"]  # 6 below the control, at most 3.6 points
 
 
 def test_target_noise_plays_a_constant_gain_on_the_controls_bins(tmp_path, capsys):
@@ -415,25 +405,9 @@ def test_evaluation_is_left_out_of_the_dump_while_it_measures_nothing():
 def test_the_bins_cut_reads_shorter_runs_off_a_finished_one(tmp_path, capsys):
     """docs/studies/online-bins-cut.py: the window at N bins is bins N-15 .. N-1 of the run, the gain is ON's
     minus the control's on those bins, the budget adds the selection to half the runs' compute to bin N."""
-    import importlib.util
-    import json
-
-    spec = importlib.util.spec_from_file_location("cut", ROOT / "docs" / "studies" / "online-bins-cut.py")
-    cut = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cut)
-
-    def run(name, successes, seconds_per_bin, overhead):
-        d = tmp_path / f"online-{name}-0123456789"
-        d.mkdir()
-        lines = [{"step": 10 * (i + 1), "bin_successes": s, "bin_attempts": 10, "bin_cleared": s == 10,
-                  "trailing_success_rate": s / 10, "wall_time_s": seconds_per_bin * (i + 1)}
-                 for i, s in enumerate(successes)]
-        (d / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-        (d / "run.json").write_text(json.dumps({"compute_time_s": lines[-1]["wall_time_s"] + overhead}))
-        (d / "result.json").write_text(json.dumps({"status": "ok"}))
-
-    run("on-seed0", [5] * 30 + [8] * 10 + [10] * 5, 6.0, 60.0)
-    run("control-on-seed0", [5] * 45, 1.0, 60.0)
+    cut = _study("online-bins-cut")
+    _study_run(tmp_path, "on-seed0", [5] * 30 + [8] * 10 + [10] * 5, objects=10, seconds_per_bin=6.0, overhead=60.0)
+    _study_run(tmp_path, "control-on-seed0", [5] * 45, objects=10, seconds_per_bin=1.0, overhead=60.0)
     runs = cut.load(str(tmp_path))
     assert set(runs) == {"on-seed0", "control-on-seed0"} and runs["on-seed0"][1] == 60.0
     assert cut.window(runs["on-seed0"][0], 40) == (100 * (5 * 5 + 8 * 10) / 150, 0.0)

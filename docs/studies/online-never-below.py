@@ -36,6 +36,10 @@ def load(runs_dir: str) -> dict:
     return runs
 
 
+def seed(name: str) -> str:
+    return re.search(r"seed(\d+)$", name).group(1)
+
+
 def windows(metrics: list) -> list[tuple[int, int, int]]:
     """(bin, successes, attempts) of each trailing window that ends after the first AFTER attempts."""
     out = []
@@ -48,8 +52,8 @@ def windows(metrics: list) -> list[tuple[int, int, int]]:
 
 def main(runs_dir: str = "runs/online", ref: float | None = None) -> None:
     runs = load(runs_dir)
-    controls = {re.search(r"seed(\d+)$", k).group(1): v for k, v in runs.items() if "control" in k}
-    missing = sorted({k for k in runs if "control" not in k and re.search(r"seed(\d+)$", k).group(1) not in controls})
+    controls = {seed(k): v for k, v in runs.items() if "control" in k}
+    missing = sorted({k for k in runs if "control" not in k and seed(k) not in controls})
     if not runs or missing:
         sys.exit(f"online-never-below: {runs_dir} " + (f"has no finished control run for {', '.join(missing)}"
                  if missing else "holds no finished online run (online-NAME-ID with a result.json)"))
@@ -58,7 +62,7 @@ def main(runs_dir: str = "runs/online", ref: float | None = None) -> None:
     for name, (metrics, _) in runs.items():
         if "control" in name:
             continue
-        control, cresult = controls[re.search(r"seed(\d+)$", name).group(1)]
+        control, cresult = controls[seed(name)]
         level = ref if ref is not None else 100 * cresult["sim_success_rate"]
         own, base = windows(metrics), windows(control)
         rates = [100 * s / a for _, s, a in own]

@@ -48,34 +48,25 @@ class Control:
     max_attempts: int
 
 
-def finished_runs(runs_dir: str, prefix: str = "online-") -> list[str]:
-    """The run folders whose result.json says ok (a failed or unfinished run is left out)."""
-    out = []
-    for d in sorted(glob.glob(f"{runs_dir}/{prefix}*")):
+def load_controls(runs_dir: str) -> dict[str, Control]:
+    """seed -> the finished control run of that seed (an ok result.json; a failed or unfinished run is left out)."""
+    controls = {}
+    for d in sorted(glob.glob(f"{runs_dir}/online-control-*")):
+        seed = re.search(r"seed(\d+)-[0-9a-f]+$", d)
         try:
-            status = json.load(open(f"{d}/result.json")).get("status")
+            result = json.load(open(f"{d}/result.json"))
+            metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+            config = json.load(open(f"{d}/config.json"))
         except (OSError, ValueError):
             continue
-        if status == "ok" and glob.glob(f"{d}/metrics.jsonl") and glob.glob(f"{d}/config.json"):
-            out.append(d)
-    return out
-
-
-def load_controls(runs_dir: str) -> dict[str, Control]:
-    """seed -> the finished control run of that seed."""
-    controls = {}
-    for d in finished_runs(runs_dir, "online-control-"):
-        seed = re.search(r"seed(\d+)-[0-9a-f]+$", d)
-        if seed is None:
+        if seed is None or result.get("status") != "ok":
             continue
-        metrics = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
-        config = json.load(open(f"{d}/config.json"))
-        ref = json.load(open(f"{d}/result.json")).get("sim_success_rate")
-        if ref is None:
+        if result.get("sim_success_rate") is None:
             sys.exit(f"online-target-noise: {d}/result.json has no sim_success_rate (the recipe's evaluation.sim)")
         controls[seed.group(1)] = Control(*(np.array([b[k] for b in metrics]) for k in
                                             ("bin_attempts", "bin_successes", "bin_objects")),
-                                          float(ref), config["window"], config["max_attempts_per_bin"])
+                                          float(result["sim_success_rate"]), config["window"],
+                                          config["max_attempts_per_bin"])
     if not controls:
         sys.exit(f"online-target-noise: {runs_dir} holds no finished control run (online-control-...-seedN-ID "
                  "with an ok result.json); run recipes/online.yaml's control block first")
