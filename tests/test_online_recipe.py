@@ -418,3 +418,81 @@ def test_the_bins_cut_reads_shorter_runs_off_a_finished_one(tmp_path, capsys):
     assert [r.split()[0] for r in rows] == ["40", "45"]
     budget = cut.SELECTION_MIN + (6.0 * 40 + 60 + 1.0 * 40 + 60) / 2 / 60
     assert rows[0].split()[1] == f"{budget:.1f}" and f"{100 * 105 / 150 - 50:+.1f}" in rows[0]
+
+
+def test_learning_curves_play_a_learner_on_the_controls_bins(tmp_path, capsys):
+    """docs/studies/online-learning-curves.py: a ramp's gain, a simulated rate that follows the curve over the
+    attempts played, a constant curve that meets the targets as online-target-noise.py's constant gain does, the
+    fitted ramp that recovers the one a run was made with, and the rows it prints."""
+    import numpy as np
+
+    curves, noise = _study("online-learning-curves"), _study("online-target-noise")
+    assert list(curves.ramp(10.0, 100)(np.array([0, 50, 100, 400]))) == [0.0, 5.0, 10.0, 10.0]
+    assert list(curves.ramp(7.5, 0)(np.array([0, 900]))) == [7.5, 7.5]
+
+    never_cleared = np.full(40, 99)  # 15 attempts a bin: bin k starts after 15 k attempts
+    tries, got = curves.simulate_curve(never_cleared, 15, 0.5, curves.ramp(40.0, 300), 0.0, 4000,
+                                       np.random.default_rng(0))
+    assert (tries == 15).all()
+    expected = 0.5 + 0.4 * np.minimum(1.0, 15 * np.arange(40) / 300)
+    assert np.abs(got.mean(axis=0) / 15 - expected).max() < 0.02  # each bin at the curve's rate when it starts
+    tries, got = curves.simulate_curve(np.array([10, 12]), 15, 1.0, curves.ramp(0.0, 0), 0.0, 3,
+                                       np.random.default_rng(2))
+    assert (tries == [10, 12]).all() and (got == [10, 12]).all()  # cleared on the last object, as before
+
+    rng = np.random.default_rng(3)
+    attempts = [int(a) for a in rng.integers(11, 16, size=80)]
+    _study_run(tmp_path, "control-on-seed0", [int(rng.binomial(a, 0.6)) for a in attempts], attempts=attempts)
+    control = noise.load_controls(str(tmp_path))["0"]
+    for rho in (0.0, 0.04):  # a constant curve is the other script's policy
+        mine = curves.play(control, curves.ramp(8.0, 0), rho, 6000, np.random.default_rng(4))
+        theirs = noise.play(control, 0.68, rho, 6000, np.random.default_rng(5))
+        assert abs(mine["never"].mean() - (theirs["below"] == 0).mean()) < 0.04, rho
+        assert abs(mine["last"].mean() - (theirs["last"] >= 70.0).mean()) < 0.04, rho
+    slow = curves.play(control, curves.ramp(8.0, 600), 0.0, 6000, np.random.default_rng(6))
+    assert slow["never"].mean() < mine["never"].mean() - 0.2  # a learner dips more often than a constant lead
+    assert slow["marks"][200].mean() < slow["marks"][600].mean()
+
+    t = np.arange(0, 1200, 15.0)
+    gain, reach, se = curves.fitted_ramp(t, 12.0 * np.minimum(1.0, t / 300), np.full(len(t), 15.0), 1200)
+    assert (round(gain, 6), reach) == (12.0, 300) and se < 1e-6  # a noiseless ramp comes back exactly
+
+    # a run 10 attempts a bin that ramps from the control's 6 successes to 10 (+40 points) by attempt 200
+    ons = [6 + round(4 * min(1.0, 10 * k / 200)) for k in range(30)]
+    _study_run(tmp_path / "runs", "control-on-seed0", [6] * 30)
+    _study_run(tmp_path / "runs", "on-seed0", ons)
+    runs = curves.never.load(str(tmp_path / "runs"))
+    fit = curves.fitted_gains(runs, {"0": runs["control-on-seed0"]})["on"]
+    assert fit["runs"] == 1 and abs(fit["gain"] - 40.0) < 1.0 and abs(fit["reach"] - 200) <= 20, fit
+    last = 100 * sum(ons[-15:]) / 150 - 60
+    assert np.allclose(fit["observed"][-1], last)  # the run's own last window over the control's
+
+    curves.main(str(tmp_path / "runs"), replicates=500)
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("on (1 runs): its fit over the control is a ramp to")
+    rows = [r for r in out if r.startswith(("constant", "ramp", "on's fit"))]
+    assert len(rows) == len(curves.GAINS) * len(curves.RAMPS) + 1 and rows[-1].startswith("on's fit")
+    never, last, both = map(float, rows[0].split("|")[1].split())  # constant +10 over the control's REF 60%
+    assert never > 0.9 and 0.35 < last < 0.65 and both <= min(never, last)
+    assert round(float(rows[0].split("|")[2]), 2) == both  # one seed: all seeds is that seed
+
+
+def test_learning_curves_name_a_missing_run_or_a_bad_argument_in_one_line(tmp_path):
+    """online-learning-curves.py: an empty folder, a run without its seed's control, a bad REPLICATES: one line
+    under the script's own name, exit 1."""
+    import subprocess
+    import sys
+
+    script = ROOT / "docs" / "studies" / "online-learning-curves.py"
+
+    def fails(*args):
+        res = subprocess.run([sys.executable, str(script), *map(str, args)], capture_output=True, text=True)
+        assert res.returncode == 1 and res.stdout == "" and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert res.stderr.startswith("online-learning-curves: ")
+        return res.stderr
+
+    assert str(tmp_path / "nothing") in fails(tmp_path / "nothing")
+    _study_run(tmp_path / "runs", "control-on-seed0", [6] * 20)
+    _study_run(tmp_path / "runs", "on-seed1", [6] * 20)
+    assert "on-seed1" in fails(tmp_path / "runs")
+    assert "'0'" in fails(tmp_path / "runs", "0")
