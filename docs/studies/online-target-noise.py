@@ -18,10 +18,9 @@ The check of the fit, at GAIN 0 beside the control (the warm start acting alone 
 windows below REF, the lowest window and the windows' spread (SD).
 
 A learner starts at the warm start's rate and gains as it learns, so under these models the gains printed are
-lower bounds on what ON would need
-(online-learning-curves.py plays learners). A recipe meets a target when it meets it at every seed (at two
-seeds, about the product of the two seeds' chances). Last, the chance that a policy at 60% to 65% reads under 60% on
-600 or 1,000 held-out attempts (issue 16's "the warm start >= 60%").
+lower bounds on what ON would need (online-learning-curves.py plays learners). A recipe meets a target when it
+meets it at every seed (at two seeds, about the product of the two seeds' chances). Last, the chance that a
+policy at 60% to 65% reads under 60% on 600 or 1,000 held-out attempts (issue 16's "the warm start >= 60%").
 
     python docs/studies/online-target-noise.py [RUNS_DIR [REPLICATES]]      (defaults runs/online, 20000)
 """
