@@ -423,7 +423,7 @@ def test_the_bins_cut_reads_shorter_runs_off_a_finished_one(tmp_path, capsys):
 def test_learning_curves_play_a_learner_on_the_controls_bins(tmp_path, capsys):
     """docs/studies/online-learning-curves.py: a ramp's gain, a simulated rate that follows the curve over the
     attempts played, a constant curve that meets the targets as online-target-noise.py's constant gain does, the
-    fitted ramp that recovers the one a run was made with, and the rows it prints."""
+    windows read at the bin that holds an attempt, and the rows it prints."""
     import numpy as np
 
     curves, noise = _study("online-learning-curves"), _study("online-target-noise")
@@ -435,7 +435,7 @@ def test_learning_curves_play_a_learner_on_the_controls_bins(tmp_path, capsys):
                                        np.random.default_rng(0))
     assert (tries == 15).all()
     expected = 0.5 + 0.4 * np.minimum(1.0, 15 * np.arange(40) / 300)
-    assert np.abs(got.mean(axis=0) / 15 - expected).max() < 0.02  # each bin at the curve's rate when it starts
+    assert np.abs(got.mean(axis=0) / 15 - expected).max() < 0.012  # each bin at the curve's rate when it starts
     tries, got = curves.simulate_curve(np.array([10, 12]), 15, 1.0, curves.ramp(0.0, 0), 0.0, 3,
                                        np.random.default_rng(2))
     assert (tries == [10, 12]).all() and (got == [10, 12]).all()  # cleared on the last object, as before
@@ -451,27 +451,68 @@ def test_learning_curves_play_a_learner_on_the_controls_bins(tmp_path, capsys):
         assert abs(mine["last"].mean() - (theirs["last"] >= 70.0).mean()) < 0.04, rho
     slow = curves.play(control, curves.ramp(8.0, 600), 0.0, 6000, np.random.default_rng(6))
     assert slow["never"].mean() < mine["never"].mean() - 0.2  # a learner dips more often than a constant lead
-    assert slow["marks"][200].mean() < slow["marks"][600].mean()
+    # the window at attempt m is the one that ends with the bin holding attempt m, as the runs' own are read
+    curve = curves.ramp(20.0, 400)
+    played, won = curves.simulate_curve(control.objects, 15, 0.6, curve, 0.03, 50, np.random.default_rng(7))
+    marks = curves.play(control, curve, 0.03, 50, np.random.default_rng(7))["marks"]
+    for r in range(50):
+        for m in curves.MARKS:
+            k = next(i for i, total in enumerate(np.cumsum(played[r])) if total >= m)
+            window = slice(max(0, k + 1 - control.window), k + 1)
+            assert marks[m][r] == 100 * won[r, window].sum() / played[r, window].sum()
 
     t = np.arange(0, 1200, 15.0)
     gain, reach, se = curves.fitted_ramp(t, 12.0 * np.minimum(1.0, t / 300), np.full(len(t), 15.0), 1200)
     assert (round(gain, 6), reach) == (12.0, 300) and se < 1e-6  # a noiseless ramp comes back exactly
 
-    # a run 10 attempts a bin that ramps from the control's 6 successes to 10 (+40 points) by attempt 200
-    ons = [6 + round(4 * min(1.0, 10 * k / 200)) for k in range(30)]
-    _study_run(tmp_path / "runs", "control-on-seed0", [6] * 30)
-    _study_run(tmp_path / "runs", "on-seed0", ons)
-    runs = curves.never.load(str(tmp_path / "runs"))
-    fit = curves.fitted_gains(runs, {"0": runs["control-on-seed0"]})["on"]
-    assert fit["runs"] == 1 and abs(fit["gain"] - 40.0) < 1.0 and abs(fit["reach"] - 200) <= 20, fit
-    last = 100 * sum(ons[-15:]) / 150 - 60
-    assert np.allclose(fit["observed"][-1], last)  # the run's own last window over the control's
 
-    curves.main(str(tmp_path / "runs"), replicates=500)
+def test_learning_curves_fit_each_variant_against_its_control(tmp_path, capsys):
+    """The fitted ramp and straight line with their standard errors (those of a weighted least-squares fit at the
+    ramp's T), each run's windows against the control's at the marks and at both runs' last bins, the paper's
+    ramps, and the rows printed."""
+    import numpy as np
+    import statsmodels.api as sm
+
+    curves = _study("online-learning-curves")
+    rng = np.random.default_rng(8)
+    t = np.sort(rng.uniform(0, 1200, 160))
+    w = rng.integers(10, 16, 160).astype(float)
+    g = 12.0 * np.minimum(1.0, t / 500) + rng.normal(0, 20, 160) / np.sqrt(w / 12)
+    gain, reach, se = curves.fitted_ramp(t, g, w, 1200)
+    x = np.minimum(1.0, t / reach)
+    wls = sm.WLS(g, x, weights=w).fit()
+    assert np.isclose(gain, wls.params[0]) and np.isclose(se * np.sqrt(158 / 159), wls.bse[0])  # T is a parameter too
+    slope, slope_se = curves.fitted_slope(t, g, w)
+    line = sm.WLS(g, t / 100, weights=w).fit()
+    assert np.isclose(slope, line.params[0]) and np.isclose(slope_se, line.bse[0])
+
+    # ON: 10 attempts a bin, from the control's 60% to 100% (+40 points) by attempt 200; the control plays 12 a bin
+    ons = [6 + round(4 * min(1.0, 10 * k / 200)) for k in range(30)]
+    _study_run(tmp_path, "control-on-seed0", [7] * 29 + [12], attempts=12)
+    _study_run(tmp_path, "on-seed0", ons)
+    runs = curves.never.load(str(tmp_path))
+    assert curves.window_at(runs["on-seed0"][0], 200) == 100 * sum(ons[5:20]) / 150  # bins 5-19: attempts 51-200
+    assert curves.window_at(runs["on-seed0"][0], 201) == 100 * sum(ons[6:21]) / 150
+    fit = curves.fitted_gains(runs, {"0": runs["control-on-seed0"]})["on"]
+    controls = [7] * 29 + [12]
+    gains = [100 * (on / 10 - c / 12) for on, c in zip(ons, controls)]  # bin by bin, at the attempts before it
+    by_hand = curves.fitted_ramp(np.arange(0, 300, 10.0), np.array(gains), np.full(30, 10.0), 300)
+    assert fit["runs"] == 1 and (fit["gain"], fit["reach"], fit["se"]) == by_hand and fit["reach"] in range(180, 230)
+    control_last = 100 * (7 * 14 + 12) / (12 * 15)  # its last 15 bins, not its window at ON's 300 attempts
+    assert np.isclose(fit["observed"][-1], 100 * sum(ons[-15:]) / 150 - control_last)
+    assert np.isclose(fit["observed"][0], curves.window_at(runs["on-seed0"][0], 200) - 100 * 7 / 12)
+
+    # the paper's ON: +18.5, its trailing window +16 at attempt 600 over a ~217-attempt window
+    reach = curves.ramp_through(18.5, 600, 16.0, 217)
+    assert abs(curves.ramp(18.5, reach)(np.arange(383, 600)).mean() - 16.0) < 0.05
+    assert curves.ramp_through(18.5, 60, 16.0, 217) < 20  # 60 attempts: the window is every attempt so far
+
+    curves.main(str(tmp_path), replicates=500)
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("on (1 runs): its fit over the control is a ramp to")
-    rows = [r for r in out if r.startswith(("constant", "ramp", "on's fit"))]
-    assert len(rows) == len(curves.GAINS) * len(curves.RAMPS) + 1 and rows[-1].startswith("on's fit")
+    rows = [r for r in out if r.startswith(("constant", "ramp", "on's fit", "paper"))]
+    assert len(rows) == len(curves.GAINS) * len(curves.RAMPS) + 1 + 2 * len(curves.PAPER)
+    assert rows[len(curves.GAINS) * len(curves.RAMPS)].startswith("on's fit") and rows[-1].startswith("paper")
     never, last, both = map(float, rows[0].split("|")[1].split())  # constant +10 over the control's REF 60%
     assert never > 0.9 and 0.35 < last < 0.65 and both <= min(never, last)
     assert round(float(rows[0].split("|")[2]), 2) == both  # one seed: all seeds is that seed

@@ -16,8 +16,11 @@ is held for the bin's attempts):
   the run's attempts before the bin, by attempts-weighted least squares. Beside it, the runs' own mean trailing
   window over the control's at the same attempts, to check the fit against.
 
-Beside each curve, its mean trailing window at attempts 200, 400 and 600 (to read the paper's Fig. 3 against: from
-64% its ON's trailing window reaches 80%, +16, at ~600 attempts, SSL-ConvSAC's at ~400) and at the end.
+- the paper's: ramps to the gain of its Table II (ON +18.5, FlexMatch + soft + contextual +26 over its 64% warm
+  start) whose trailing window reads +16 where its Fig. 3 reads 80% (ON after ~600 "online sample steps",
+  SSL-ConvSAC after ~400), a step read as a grasp attempt and as a training step (10 per attempt).
+
+Beside each curve, its mean trailing window at attempts 200, 400 and 600 and at the end.
 
     python docs/studies/online-learning-curves.py [RUNS_DIR [REPLICATES]]      (defaults runs/online, 20000)
 """
@@ -47,9 +50,25 @@ MARKS = (200, 400, 600)  # attempts at which the mean trailing window is printed
 
 Curve = Callable[[np.ndarray], np.ndarray]  # attempts played before a bin -> gain in points
 
+# The paper's online runs (Fig. 3 left and Table II): from the warm start's 64%, the trailing window reaches 80%
+# (+16) after ~600 "online sample steps" for ON and ~400 for SSL-ConvSAC (FlexMatch + soft + contextual), and ends
+# at 82.5% (+18.5) and 90% (+26). Its caption adds "a ratio of 10:1 steps per grasp attempt", so a step may be an
+# attempt or a training step (600 steps: 60 attempts); both readings are played.
+PAPER = (("ON", 18.5, 600), ("FlexMatch + S + C", 26.0, 400))
+PAPER_LEVEL = 16.0
+STEPS_PER_ATTEMPT = 10
+
 
 def ramp(gain: float, attempts: int) -> Curve:
     return lambda t: gain * np.minimum(1.0, t / attempts) if attempts else np.full(np.shape(t), gain)
+
+
+def ramp_through(gain: float, mark: int, level: float, span: float) -> int:
+    """The attempts T of the ramp to `gain` whose trailing window over the latest `span` attempts reads `level`
+    at attempt `mark` (the window's mean gain, computed on a 1-attempt grid; 0: a constant gain reads it)."""
+    t = np.arange(max(0, mark - round(span)), mark)
+    reads = [ramp(gain, reach)(t).mean() for reach in range(0, 10 * mark + 1)]
+    return int(np.argmin(np.abs(np.array(reads) - level)))
 
 
 def simulate_curve(objects: np.ndarray, max_attempts: int, ref: float, curve: Curve, rho: float,
@@ -100,6 +119,16 @@ def fitted_ramp(t: np.ndarray, gain: np.ndarray, weight: np.ndarray, longest: in
     return float(g), reach, float(np.sqrt(sigma2 / ((weight / weight.mean()) * x * x).sum()))
 
 
+def fitted_slope(t: np.ndarray, gain: np.ndarray, weight: np.ndarray) -> tuple[float, float]:
+    """(slope, its SE) in points per 100 attempts of the straight line through 0 that fits per-bin gains by
+    attempts-weighted least squares (G and T of a ramp that ends near the run's end are confounded; its slope
+    is not)."""
+    x = t / 100
+    slope = (weight * x * gain).sum() / (weight * x * x).sum()
+    sigma2 = (weight * (gain - slope * x) ** 2).sum() / (len(t) - 1) / weight.mean()
+    return float(slope), float(np.sqrt(sigma2 / ((weight / weight.mean()) * x * x).sum()))
+
+
 def window_at(metrics: list, mark: int) -> float:
     """The run's trailing window (%) over the latest WINDOW bins, ending with the bin that holds attempt `mark`
     (the last bin if the run is shorter)."""
@@ -127,15 +156,17 @@ def fitted_gains(runs: dict, controls: dict) -> dict[str, dict]:
             points.setdefault(variant, []).append((before, gain, mine["bin_attempts"]))
             before += mine["bin_attempts"]
         longest[variant] = max(longest.get(variant, 0), before)
-        observed.setdefault(variant, []).append(
-            [window_at(metrics, m) - window_at(base, m) for m in MARKS + (before,)])
+        last = window_at(metrics, before) - window_at(base, sum(b["bin_attempts"] for b in base))
+        observed.setdefault(variant, []).append([window_at(metrics, m) - window_at(base, m) for m in MARKS] + [last])
     fits = {}
     for variant, pts in points.items():
         if len(pts) < 3:  # a ramp has two parameters
             continue
         t, g, w = (np.array(x, float) for x in zip(*pts))
         gain, reach, se = fitted_ramp(t, g, w, longest[variant])
-        fits[variant] = {"gain": gain, "reach": reach, "se": se, "runs": len(observed[variant]),
+        slope, slope_se = fitted_slope(t, g, w)
+        fits[variant] = {"gain": gain, "reach": reach, "se": se, "slope": slope, "slope_se": slope_se,
+                         "runs": len(observed[variant]),
                          "observed": np.mean(observed[variant], axis=0)}
     return fits
 
@@ -157,16 +188,22 @@ def main(runs_dir: str = "runs/online", replicates: int = 20000, seed: int = 0) 
     for variant, f in fits.items():
         seen = " ".join(f"{x:+5.1f}" for x in f["observed"])
         print(f"{variant} ({f['runs']} runs): its fit over the control is a ramp to {f['gain']:+.1f} (SE "
-              f"{f['se']:.1f}) by attempt {f['reach']}; its own mean window over the control's at "
+              f"{f['se']:.1f}) by attempt {f['reach']}, a straight line {f['slope']:+.2f} (SE {f['slope_se']:.2f}) "
+              f"points per 100 attempts; its own mean window over the control's at "
               f"{', '.join(map(str, MARKS))} and the end: {seen}")
         curves.append((f"{variant}'s fit", ramp(f["gain"], f["reach"])))
+    span = np.mean([c.attempts.mean() * c.window for c in controls.values()])
+    for name, gain, steps in PAPER:
+        for mark, unit in ((steps, "an attempt"), (steps // STEPS_PER_ATTEMPT, "a training step")):
+            reach = ramp_through(gain, mark, PAPER_LEVEL, span)
+            curves.append((f"paper {name}, a step = {unit}: +{gain:g} by {reach}", ramp(gain, reach)))
     seeds = sorted(controls, key=int)
     rhos = {s: noise.intra_bin_correlation(controls[s].attempts, controls[s].successes) for s in seeds}
     print(f"bins model, {replicates} runs per curve and seed; REF " + ", ".join(
         f"seed {s} {100 * controls[s].ref:.1f}% (RHO {rhos[s]:.3f})" for s in seeds))
     head = " | ".join(f"seed {s}: never, last>=+10, both" for s in seeds)
     marks = " ".join(f"{'@' + str(m):>5s}" for m in MARKS)
-    print(f"{'curve':44s} | {head} | all seeds | mean window {marks}   end (gain over REF)")
+    print(f"{'curve':60s} | {head} | all seeds | mean window {marks}   end (gain over REF)")
     for label, curve in curves:
         cells, joint, windows = [], 1.0, {m: [] for m in MARKS + ("end",)}
         for s in seeds:
@@ -178,7 +215,7 @@ def main(runs_dir: str = "runs/online", replicates: int = 20000, seed: int = 0) 
                 windows[m].append(r["marks"][m].mean() - 100 * controls[s].ref)
             windows["end"].append(r["end"].mean() - 100 * controls[s].ref)
         means = " ".join(f"{np.mean(windows[m]):+5.1f}" for m in MARKS)
-        print(f"{label:44s} | {' | '.join(cells)} | {joint:9.3f} | {'':11s} {means} {np.mean(windows['end']):+5.1f}")
+        print(f"{label:60s} | {' | '.join(cells)} | {joint:9.3f} | {'':11s} {means} {np.mean(windows['end']):+5.1f}")
 
 
 if __name__ == "__main__":
