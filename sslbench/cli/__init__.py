@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import errno
 import importlib
+import logging
+import os
+import re
 import sys
+from pathlib import Path
 
 import typer
 
@@ -59,7 +63,26 @@ def _usage_error_class() -> type:
     return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
 
 
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OSError on a named path: a folder under a plain file, no permission, and so on."""
+    path = Path(exc.filename)
+    if isinstance(exc, (FileExistsError, NotADirectoryError)):  # a plain file where a folder must be
+        blocker = next((p for p in (path, *path.parents) if p.is_file()), None)
+        if blocker == path:
+            return f"{path} is a file, not a folder"
+        if blocker is not None:
+            return f"{path}: {blocker} is a file, not a folder"
+    # the temporary file of an atomic write (sslbench.atomic.temp_path) is made in the folder to write in
+    if re.match(rf"\..+\.{os.getpid()}-[0-9a-f]{{8}}\.", path.name):
+        return f"cannot write in {path.parent}: {exc.strerror}"
+    target = f"{path} -> {exc.filename2}" if exc.filename2 else str(path)
+    return f"{target}: {exc.strerror}"
+
+
 def main() -> None:
+    # zarr can leave pending asyncio tasks behind after an error; their "Task was destroyed but it is
+    # pending!" at exit would follow the one error line
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     usage_error = _usage_error_class()
     try:
         code = app(standalone_mode=False)
@@ -78,10 +101,13 @@ def main() -> None:
         typer.echo("error: interrupted", err=True)
         sys.exit(130)
     except OSError as exc:
-        if exc.errno not in _FULL:
+        if exc.errno in _FULL:
+            name = f" writing {exc.filename}" if exc.filename else ""
+            typer.echo(f"error: no space left on the device{name} ({exc.strerror}); free space and rerun "
+                       "(what was committed before is intact)", err=True)
+            sys.exit(2)
+        if not isinstance(exc.filename, (str, os.PathLike)):  # not about a path the user gave: a bug
             raise
-        name = f" writing {exc.filename}" if exc.filename else ""
-        typer.echo(f"error: no space left on the device{name} ({exc.strerror}); free space and rerun "
-                   "(what was committed before is intact)", err=True)
+        typer.echo(f"error: {_os_error_line(exc)}", err=True)  # a bad --out, a folder under a file, ...
         sys.exit(2)
     sys.exit(code if isinstance(code, int) else 0)

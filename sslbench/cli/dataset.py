@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import typer
@@ -170,8 +171,8 @@ def synthetic(
     from sslbench.errors import UserError
 
     check_resolution(resolution, "--resolution")
-    if not noise >= 0:
-        raise UserError(f"--noise {noise}: the height noise std must be 0 or more metres")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise UserError(f"--noise {noise}: the height noise std must be a finite number of metres, 0 or more")
     noise_cfg = {"height_std_m": noise, "color_std": 2.0} if noise > 0 else None
     path = make_synthetic_dataset(out, episodes, attempts, resolution, seed, with_gt=gt, noise=noise_cfg,
                                   progress=True)

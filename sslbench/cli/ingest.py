@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import List
 
@@ -22,11 +23,12 @@ def ingest(
     ros2: bool = typer.Option(False, "--ros2", help="The logs are ROS 2 bags (MCAP; .db3 with the rosbags extra); needs --topics."),
     topics: str = typer.Option(None, "--topics",
                                help="ROS 2 topic mapping: color=...,depth=...,info=...,grasp=...[,tf=/tf_static]"),
-    tolerance: float = typer.Option(0.05, "--tolerance", help="ROS 2: max seconds between a grasp's stamp and its frames."),
+    tolerance: float = typer.Option(None, "--tolerance", show_default="0.05",
+                                    help="ROS 2: max seconds between a grasp's stamp and its frames."),
     normal_smoothing: str = typer.Option("auto", "--normal-smoothing",
                                          help="auto (bilateral for robot logs, none for simulated), bilateral or none; "
                                               "an existing dataset keeps its own."),
-    rectified: str = typer.Option("auto", "--rectified",
+    rectified: str = typer.Option(None, "--rectified", show_default="auto",
                                   help="ROS 2: yes (frames are rectified: camera from P), no (raw: undistorted with "
                                        "K, D), auto (yes when D is zero or the topic name has 'rect')."),
 ) -> None:
@@ -39,6 +41,7 @@ def ingest(
 
     from sslbench.errors import UserError
     from sslbench.ingest.core import ingest_logs, summary_rows
+    from sslbench.ingest.ros2 import DEFAULT_TOLERANCE_S
     from sslbench.progress import results
 
     from sslbench.dataset.schema import check_resolution
@@ -46,11 +49,15 @@ def ingest(
     check_resolution(resolution, "--resolution")
     if ros2 and not topics:
         raise UserError("--ros2 needs --topics color=...,depth=...,info=...,grasp=...")
-    if topics and not ros2:
-        raise UserError("--topics is for ROS 2 bags; add --ros2")
+    for flag, value in (("--topics", topics), ("--tolerance", tolerance), ("--rectified", rectified)):
+        if value is not None and not ros2:
+            raise UserError(f"{flag} is for ROS 2 bags; add --ros2")
+    tolerance = DEFAULT_TOLERANCE_S if tolerance is None else tolerance
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise UserError(f"--tolerance {tolerance}: give the seconds as a number, 0 or more")
     report = ingest_logs(logs, out, resolution=resolution, bounds=bounds, allow_partial=allow_partial,
                          ros2_topics=topics if ros2 else None, progress=True, tolerance_s=tolerance,
-                         normal_smoothing=normal_smoothing, rectified=rectified)
+                         normal_smoothing=normal_smoothing, rectified=rectified or "auto")
     console = results()
     table = Table(title=f"ingest -> {out}")
     for col in ("log", "episodes added", "attempts added", "episodes skipped", "attempts dropped", "state"):

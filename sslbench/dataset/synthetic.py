@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -211,11 +212,19 @@ def make_synthetic_dataset(path: str | os.PathLike, episodes: int, attempts_per_
     hw = (int(resolution), int(resolution)) if isinstance(resolution, (int, np.integer)) else tuple(map(int, resolution))
     meta = synthetic_meta(hw, seed, noise, episodes=episodes, attempts_per_episode=attempts_per_episode,
                           with_gt=with_gt)
+    existed = Path(path).is_dir()  # an empty folder (DatasetStore.create refuses any other)
     store = DatasetStore.create(path, meta)
     from sslbench.progress import progress as progress_bar
 
-    with progress_bar(enabled=progress) as bar:
-        for e in bar.track(range(episodes), description="synthetic episodes"):
-            store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
+    try:
+        with progress_bar(enabled=progress) as bar:
+            for e in bar.track(range(episodes), description="synthetic episodes"):
+                store.append_episode(synthetic_episode(meta, e, attempts_per_episode, seed, with_gt, noise))
+    except BaseException:  # no half-made dataset left behind: a rerun starts afresh
+        store.close()
+        shutil.rmtree(path, ignore_errors=True)
+        if existed:
+            Path(path).mkdir()
+        raise
     store.close()
     return Path(path)

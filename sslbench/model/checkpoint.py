@@ -44,14 +44,19 @@ def model_payload(net: ConvSAC, ema: ConvSAC | None = None, **extra: Any) -> dic
 def read_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict:
     """Load and check a checkpoint; a missing or foreign file is a :class:`UserError`."""
     path = Path(path)
+    if path.is_dir():
+        inside = path / "checkpoint.pt"  # a run directory's checkpoint
+        hint = inside if inside.is_file() else "RUN/checkpoint.pt"
+        raise UserError(f"{path} is a directory, not a checkpoint; give {hint}")
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
     try:
         ckpt = torch.load(path, map_location=device, weights_only=True)
-    except Exception as exc:  # corrupt, truncated, empty, or not a torch file
-        text = (str(exc).splitlines() or [""])[0][:200]
-        raise UserError(f"cannot read checkpoint {path}: {type(exc).__name__}" + (f": {text}" if text else "")
-                        + ("" if path.stat().st_size else " (the file is empty)")) from None
+    except PermissionError:
+        raise UserError(f"cannot read checkpoint {path}: permission denied") from None
+    except Exception:  # corrupt, truncated, empty, or not a torch file: torch's own message says nothing useful
+        why = "the file is empty" if not path.stat().st_size else "truncated, or not a .pt file saved by sslbench"
+        raise UserError(f"cannot read checkpoint {path}: {why}") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise UserError(f"{path} is not an sslbench ConvSAC checkpoint")
     if ckpt.get("format_version") != FORMAT_VERSION:
