@@ -178,6 +178,14 @@ def _json_able(value: Any, what: str) -> None:
         raise UserError(f"{what} must be JSON-able: {exc}") from None
 
 
+def _count(value: Any, what: str) -> int:
+    """``int(value)`` for a count argument; anything that is no number is a UserError naming ``what``."""
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        raise UserError(f"{what} takes a whole number, got {value!r}") from None
+
+
 def _write_npz(path: Path, meta: dict, **arrays: np.ndarray) -> None:
     buf = io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
@@ -263,8 +271,9 @@ class Agent:
             raise UserError(f"{path} is unreadable") from None
         setup = validate(AgentSetup, data, where=str(path))
         update = {k: v for k, v in (("device", device), ("threads", threads)) if v is not None}
-        if update:
-            setup = setup.model_copy(update={"config": setup.config.model_copy(update=update)})
+        if update:  # validated like the rest (model_copy would not check them)
+            cfg = validate(AgentConfig, {**setup.config.model_dump(), **update}, where="Agent.resume")
+            setup = setup.model_copy(update={"config": cfg})
         return cls.open(out, setup)
 
     @classmethod
@@ -288,9 +297,16 @@ class Agent:
                     raise UserError(f"{out} holds an agent run of a cell with a different {key!r}; "
                                     "use a new run directory")
             setup = setup.model_copy(update={"run_uid": old.run_uid})
+        new = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
-        write_json(path, setup.model_dump(mode="json"))
-        return cls(out, setup, init_ckpt)
+        try:
+            agent = cls(out, setup, init_ckpt)
+        except BaseException:
+            if new and not any(out.iterdir()):
+                out.rmdir()  # a run that could not start leaves nothing behind
+            raise
+        write_json(path, setup.model_dump(mode="json"))  # only once the agent is built
+        return agent
 
     def __init__(self, out: Path, setup: AgentSetup, init_ckpt: dict | None = None):
         """Use :meth:`from_checkpoint`, :meth:`resume` or :meth:`open`."""
@@ -501,7 +517,7 @@ class Agent:
         self._check_trainer()
         if self._trainer is not None:
             raise UserError("background training is running; stop_training() first")
-        n = self.cfg.train_steps_per_attempt if steps is None else int(steps)
+        n = self.cfg.train_steps_per_attempt if steps is None else _count(steps, "train(steps)")
         if n < 0:
             raise UserError(f"train(steps) takes a number >= 0, got {steps}")
         if n == 0 or len(self.buffer) == 0 or self.status != "ok":
@@ -516,7 +532,7 @@ class Agent:
         observed from now on, as soon as each is observed; the thread waits when it is ahead."""
         if self._trainer is not None:
             raise UserError("background training is already running")
-        ratio = self.cfg.train_steps_per_attempt if ratio is None else int(ratio)
+        ratio = self.cfg.train_steps_per_attempt if ratio is None else _count(ratio, "start_training(ratio)")
         if ratio < 1:
             raise UserError(f"start_training(ratio) takes a number >= 1, got {ratio}")
         self._trainer = _Trainer(self, ratio)
@@ -579,6 +595,8 @@ class Agent:
         if depth.shape != want or depth.dtype.kind != "f":
             raise UserError(f"{what}: depth must be float metres {want} (the camera's size), "
                             f"got {depth.dtype} {depth.shape}")
+        if not np.isfinite(depth).any():
+            raise UserError(f"{what}: depth has no finite value (all NaN or inf); check the depth camera")
         return np.ascontiguousarray(color), np.ascontiguousarray(depth, dtype=np.float32)
 
     def _observation(self, color: np.ndarray, depth: np.ndarray):

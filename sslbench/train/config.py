@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -27,16 +27,20 @@ class NetworkConfig(StrictModel):
     euler_high: list[float] = Field(default_factory=lambda: [math.pi / 4, math.pi / 4, math.pi])
 
 
+#: an Adam beta: in [0, 1)
+Beta = Annotated[float, Field(ge=0, lt=1)]
+
+
 class OptimConfig(StrictModel):
     """Paper, Technical Details: Adam (0.9, 0.999), weight decay 1e-4, lr 1e-4, batch 4, EMA 0.99."""
 
-    lr: float = 1e-4
+    lr: float = Field(1e-4, gt=0)
     actor_lr: float | None = Field(None, ge=0, description="the actor head's learning rate; None: lr (the paper "
                                    "uses one rate for both; 0 keeps the actor of --init)")
-    betas: tuple[float, float] = (0.9, 0.999)
-    weight_decay: float = 1e-4
-    batch_size: int = 4
-    ema_momentum: float = 0.99
+    betas: tuple[Beta, Beta] = (0.9, 0.999)
+    weight_decay: float = Field(1e-4, ge=0)
+    batch_size: int = Field(4, ge=1)
+    ema_momentum: float = Field(0.99, ge=0, le=1)
     alpha: float | Literal["auto"] = Field(0.01, description="entropy coefficient, or 'auto' to tune it")
     target_entropy: float | None = Field(None, description="for alpha='auto'; default -3 (action dims)")
     alpha_init: float = Field(0.01, gt=0, description="initial alpha for alpha='auto'")

@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from sslbench.atomic import write_bytes, write_json, write_text
+from sslbench.atomic import TMP_SUFFIX, write_bytes, write_json, write_text
 from sslbench.rundir import finished_result
 from sslbench.errors import UserError
 from sslbench.train.config import TrainConfig
@@ -53,6 +53,10 @@ def resolve_device(name: str) -> torch.device:
         raise UserError(f"unknown device {name!r}; use cpu or cuda[:N]") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise UserError(f"device {name!r} requested but CUDA is not available here")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        count = torch.cuda.device_count()
+        raise UserError(f"device {name!r} requested but this machine has {count} GPU{'s' if count != 1 else ''} "
+                        f"(cuda:0 to cuda:{count - 1})")
     if device.type not in ("cpu", "cuda"):
         raise UserError(f"unsupported device {name!r}; use cpu or cuda[:N]")
     if device.type == "cpu":
@@ -83,6 +87,26 @@ def _save_bytes(obj: Any) -> bytes:
     buf = io.BytesIO()
     torch.save(obj, buf)
     return buf.getvalue()
+
+
+def _check_out_dir(out: Path) -> None:
+    """Refuse an ``out`` that is a file, or a non-empty directory that is no run directory (a run's
+    ``config.json``, or the ``run.json`` the runner writes before training; a dataset store is named)."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file; give a run directory")
+    if not out.is_dir() or (out / "config.json").exists() or (out / "run.json").exists():
+        return
+    if (out / "zarr.json").exists():
+        raise UserError(f"--out {out}: is a dataset store (it has zarr.json), not a run directory; "
+                        "give a new --out directory")
+    if any(not _atomic_leftover(p.name) for p in out.iterdir()):
+        raise UserError(f"--out {out}: holds other files but no run (no config.json); "
+                        "give a new or empty --out directory")
+
+
+def _atomic_leftover(name: str) -> bool:
+    """Whether ``name`` is the temporary file of an interrupted atomic write (:func:`sslbench.atomic.temp_path`)."""
+    return name.startswith(".") and name.endswith(TMP_SUFFIX)
 
 
 def _check_same_run(out: Path, resolved: dict) -> None:
@@ -131,6 +155,7 @@ def open_run(cfg: TrainConfig, out_dir: str | Path, load_split=None) -> "Run | d
     from sslbench.train.step import Learner
 
     out = Path(out_dir)
+    _check_out_dir(out)
     device = resolve_device(cfg.device)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
@@ -161,8 +186,6 @@ def open_run(cfg: TrainConfig, out_dir: str | Path, load_split=None) -> "Run | d
     done = finished_result(out, CHECKPOINT, "epochs", cfg.epochs)
     if done is not None:
         return done
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "config.json", resolved)
 
     torch.manual_seed(cfg.seed)  # module initialisation only; the run itself uses explicit generators
     net = ConvSAC(cfg.network).to(device)
@@ -170,6 +193,8 @@ def open_run(cfg: TrainConfig, out_dir: str | Path, load_split=None) -> "Run | d
         net.load_state_dict(build_model(init_ckpt, "ema").state_dict())
     image_shape = tuple(int(v) for v in train_split.states.shape[-2:])
     learner = Learner.create(cfg, net, image_shape, n)
+    out.mkdir(parents=True, exist_ok=True)  # only now: a run that cannot start leaves nothing behind
+    write_json(out / "config.json", resolved)
 
     state: dict[str, Any] = {"epoch": 0, "history": [], "wall_time_s": 0.0, "resumed_with_changes": [], "final": {}}
     ckpt_path = out / CHECKPOINT
