@@ -93,6 +93,8 @@ def read_yaml_mapping(path: str | Path, what: str, expected: str) -> dict:
     import yaml
 
     path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{what} {str(path)!r} is a directory; give the YAML file")
     if not path.is_file():
         raise UserError(f"{what} {str(path)!r} not found")
     try:

@@ -116,6 +116,11 @@ def load_study(path: str | Path) -> Study:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UserError(f"study {path}: setting names must be unique; repeated: {', '.join(dup)}")
+    for name, entry in study.datasets.items():
+        if entry.collect is not None:  # what prepare_dataset collects with (model:@SETTING passes as a model policy)
+            from sslbench.sim.collect import CollectConfig
+
+            validate(CollectConfig, {"out": entry.path, **entry.collect}, where=f"study {path} datasets.{name}.collect")
     for ev in [study.evaluation, *(x.evaluation for x in study.settings if x.evaluation is not None)]:
         if ev.data not in study.datasets:
             raise UserError(f"study {path}: evaluation data {ev.data!r} is not one of datasets")
@@ -253,6 +258,7 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
     runs = Path(runs)
     todo = [(s, seed) for s in study.settings if only is None or s.name == only for seed in s.seeds
             if not (run_dir(runs, s.name, seed) / "evaluation.json").is_file()]
+    _check_devices(study, todo, runs)
     if todo and study.pretrain is not None:
         from sslbench.runner.warmstart import prepare_checkpoint
 
@@ -282,6 +288,19 @@ def run_study(study: Study, runs: str | Path, only: str | None = None, workers: 
             if failed:
                 raise failed[0][1]
         todo = [item for item in todo if item not in wave]
+
+
+def _check_devices(study: Study, todo: list[tuple[Setting, int]], runs: Path) -> None:
+    """Refuse a device this machine cannot train on before anything is collected or a run folder is made."""
+    from sslbench.train.loop import resolve_device
+
+    for s, seed in todo:
+        if s.kind == "checkpoint":
+            continue
+        try:
+            resolve_device(config_of(study, s, seed, runs).device)
+        except UserError as exc:
+            raise UserError(f"study setting {s.name!r}: {exc}") from None
 
 
 def _run_in_processes(study: Study, wave: list[tuple[Setting, int]], runs: Path, workers: int) -> list:

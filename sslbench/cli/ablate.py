@@ -21,6 +21,57 @@ def _fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+def check_device(name: str, where: str, here: bool = True) -> None:
+    """Refuse a device the runs cannot train on (one line naming where it was set), before anything runs. With
+    ``here`` false (the runs go to other machines: ray, slurm) CUDA need not be here, only the name is checked."""
+    import torch
+
+    from sslbench.errors import UserError
+    from sslbench.train.loop import resolve_device
+
+    try:
+        if here or not name.startswith("cuda"):
+            resolve_device(name)
+        else:
+            torch.device(name)
+    except RuntimeError:  # torch.device: not a device name
+        raise UserError(f"{where}: unknown device {name!r}; use cpu or cuda[:N]") from None
+    except UserError as exc:
+        raise UserError(f"{where}: {exc}") from None
+
+
+def check_run_devices(runs, device: str | None, recipe, recipe_path: Path, section: str, here: bool) -> None:
+    """:func:`check_device` of every planned run's device: ``--device``, or the recipe's ``section`` (or a grid
+    block's own train settings)."""
+    from sslbench.runner.recipe import block_train
+
+    for name, block in {r.config["device"]: r.block for r in runs}.items():
+        if device:
+            where = "--device"
+        elif "device" in block_train(recipe, block):
+            where = f"recipe {recipe_path} grid block {block!r} train.device"
+        else:
+            where = f"recipe {recipe_path} {section}.device"
+        check_device(name, where, here)
+
+
+def check_report_dir(path: Path | None) -> None:
+    """Refuse a ``--report`` folder that cannot be written before the runs, not after them."""
+    import os
+
+    from sslbench.errors import UserError
+
+    if path is None:
+        return
+    if path.exists() and not path.is_dir():
+        raise UserError(f"--report {str(path)!r} exists and is not a directory")
+    existing = next(p for p in [path, *path.absolute().parents] if p.exists())
+    if not existing.is_dir():
+        raise UserError(f"--report {str(path)!r}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"--report {str(path)!r}: {existing} is not writable")
+
+
 def ablate(
     grid: Path = typer.Option(..., "--grid", help="Recipe YAML (recipes/quick.yaml, recipes/paper.yaml, ...)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help="Results store: one directory per run."),
@@ -69,6 +120,7 @@ def ablate(
 
     console = results()
     recipe = load_recipe(grid)
+    check_report_dir(report)
     if engine not in ENGINES:
         raise UserError(f"--engine {engine!r}: choose {', '.join(ENGINES)}")
     if pack and engine == "local":
@@ -94,6 +146,8 @@ def ablate(
     probe = plan_grid(recipe, grid, runs_dir, None, only=only, device=device)
     if not probe.runs:
         raise UserError(f"--only {only!r} matches none of the grid's {probe.total} runs")
+    # a bad device before the data is collected or a run made (ray and slurm runs find CUDA on their machines)
+    check_run_devices(probe.runs, device, recipe, grid, "train", here=engine in ("local", "packed"))
     dataset = Path(recipe.dataset.path)
     ready = dataset_ready(recipe)
     if dry_run and not ready:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from sslbench.cli.ablate import _fmt_s
+from sslbench.cli.ablate import _fmt_s, check_report_dir, check_run_devices
 
 ONLY_HELP = ("Run only matching runs: 'variant=flexmatch,soft=yes' (comma = and), 'variant=on|fixmatch' "
              "(any of), 'seed=0', 'a=1;b=2' (semicolon = or). Axes: variant tau tau_lb soft contextual topk seed.")
@@ -75,6 +75,7 @@ def online(
 
     console = results()
     recipe = load_online_recipe(recipe_path)
+    check_report_dir(report)
     if engine not in ("local", "ray", "slurm"):
         raise UserError(f"--engine {engine!r}: choose local, ray or slurm")
     dev = device or base_config(recipe).device
@@ -85,6 +86,8 @@ def online(
     probe, _, total = plan_online(recipe, recipe_path, runs_dir, None, only=only, device=device)
     if not probe:
         raise UserError(f"--only {only!r} matches none of the recipe's {total} runs")
+    # a bad device before the warm start is made or a run (ray and slurm runs find CUDA on their machines)
+    check_run_devices(probe, device, recipe, recipe_path, "online", here=engine == "local")
     ckpt = checkpoint_path(recipe)
     if dry_run:
         fingerprint = checkpoint_fingerprint(ckpt) if ckpt.exists() else None

@@ -7,9 +7,11 @@ nothing half-written.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import shutil
 import subprocess
 from collections import Counter
 from dataclasses import dataclass, field
@@ -18,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from sslbench import __version__
-from sslbench.atomic import write_bytes
+from sslbench.atomic import remove_dead_leftovers, temp_path, write_bytes
 from sslbench.errors import UserError
 from sslbench.report import compare as cmp
 from sslbench.report import effects as eff
@@ -520,16 +522,50 @@ def save_report(rep: Report, out_dir, formats=FORMATS, figures: bool = True) -> 
     if out.exists() and not out.is_dir():
         raise UserError(f"output {str(out)!r} exists and is not a directory")
     files = report_files(rep, formats, figures)  # everything rendered before the first write
+    _refuse_blocked(out, files)
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
-    written = []
-    for rel, data in sorted(files.items()):
-        write_bytes(out / rel, data)
-        written.append(out / rel)
+    # all or nothing: every file is written into a staging folder in ``out``, and moved into place only once all
+    # of them are there (a failed write leaves ``out`` as it was)
+    remove_dead_leftovers(out / STAGING)
+    staging = temp_path(out / STAGING, kind="staging")
+    try:
+        for rel, data in sorted(files.items()):
+            write_bytes(staging / rel, data)
+        for rel in sorted(files):
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(staging / rel, out / rel)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out.rmdir()  # only when still empty
+        raise
+    shutil.rmtree(staging, ignore_errors=True)  # its emptied folders
     _remove_stale(out, set(files))
-    return written
+    return [out / rel for rel in sorted(files)]
+
+
+STAGING = "report"  # the staging folder of a report being written: OUT/.report.<pid>-<random>.staging.tmp
+
+
+def _refuse_blocked(out: Path, files: dict[str, bytes]) -> None:
+    """A one-line error, before anything is written, when a folder in ``out`` stands where the report writes a
+    file, or a file where it needs a folder."""
+    for rel in sorted(files):
+        target = out / rel
+        if target.is_dir():
+            raise UserError(f"output {str(out)!r}: {rel} is a directory where the report writes a file; "
+                            "move it away (nothing was written)")
+        for parent in target.parents:
+            if parent == out:
+                break
+            if parent.exists() and not parent.is_dir():
+                raise UserError(f"output {str(out)!r}: {parent.relative_to(out)} is a file where the report writes "
+                                "a folder; move it away (nothing was written)")
 
 
 MANIFEST = ".report-files"  # what the last report written here wrote, one relative path a line

@@ -126,6 +126,11 @@ def load_recipe(path: str | Path) -> Recipe:
     path = Path(path)
     data = read_yaml_mapping(path, "recipe", "a mapping with dataset, train and grid")
     recipe = _validate_recipe(data, where=f"recipe {path}")
+    if recipe.dataset.collect is not None:  # what prepare_dataset collects with: its typos fail now, not mid-run
+        from sslbench.sim.collect import CollectConfig
+
+        validate(CollectConfig, {"out": recipe.dataset.path, **recipe.dataset.collect},
+                 where=f"recipe {path} dataset.collect")
     if "data" in recipe.train:
         raise UserError(f"recipe {path}: train.data is set from dataset.path; remove it")
     base_config(recipe, where=f"recipe {path}")  # unknown train keys fail now, not mid-grid
